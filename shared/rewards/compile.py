@@ -1,0 +1,57 @@
+"""Turn reward-program source into a callable with the contract's signature.
+
+This only binds the names the contract promises (`jax`, `jp`, `Array`, `Dict`, `Tuple`, ...) and
+calls the result. It does not decide whether code is safe to run: untrusted programs must pass
+`shared.rewards.checks` first (see docs/reward-safety.md).
+"""
+
+from __future__ import annotations
+
+import builtins
+import typing
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jp
+
+RewardFn = Callable[..., object]
+ENTRY_POINT = "compute_reward"
+SIGNATURE = ("obs", "action", "prev_action", "dt", "metrics")
+
+
+def contract_namespace() -> dict[str, object]:
+    """The only globals a reward program sees."""
+    return {
+        "__builtins__": {name: getattr(builtins, name) for name in SAFE_BUILTINS},
+        "jax": jax,
+        "jp": jp,
+        "Array": jax.Array,
+        "Dict": typing.Dict,  # noqa: UP006 - the paper's signature spells it this way
+        "Tuple": typing.Tuple,  # noqa: UP006
+        "Any": typing.Any,
+        "Optional": typing.Optional,
+    }
+
+
+# Builtins a reward may use; everything that reaches the host (open, __import__, ...) is absent.
+SAFE_BUILTINS = ("abs", "min", "max", "float", "int", "len", "range", "dict", "tuple", "list", "zip",
+                 "enumerate", "sum", "bool", "isinstance", "round", "pow")
+
+
+def compile_reward(source: str, filename: str = "<reward>") -> RewardFn:
+    """The `compute_reward` function defined by `source`."""
+    namespace = contract_namespace()
+    exec(compile(source, filename, "exec"), namespace)  # noqa: S102 - see module docstring
+    fn = namespace.get(ENTRY_POINT)
+    if not callable(fn):
+        raise ValueError(f"reward program defines no function {ENTRY_POINT}()")
+    return fn
+
+
+def split_reward(result: object) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Accept both return forms of the contract: `reward` or `(reward, components)`."""
+    if isinstance(result, tuple):
+        if len(result) != 2 or not isinstance(result[1], dict):
+            raise TypeError("compute_reward must return reward or (reward, components_dict)")
+        return result[0], result[1]
+    return result, {}
