@@ -13,8 +13,13 @@ from collections.abc import Iterable
 MASK = "***"
 _MIN_SECRET_LENGTH = 4
 
-# Loggers of the libraries that see keys: litellm, the OpenAI SDK, and the HTTP stack under them.
-THIRD_PARTY_LOGGERS = ("LiteLLM", "LiteLLM Router", "LiteLLM Proxy", "litellm", "openai", "httpx", "httpcore")
+# Loggers of the libraries that see keys: litellm, the OpenAI SDK, and the HTTP stack under them. A logger's
+# filter does not see records of its child loggers, so the children these libraries log on are listed.
+THIRD_PARTY_LOGGERS = (
+    "LiteLLM", "LiteLLM Router", "LiteLLM Proxy", "litellm",
+    "openai", "openai._base_client",
+    "httpx", "httpcore", "httpcore.connection", "httpcore.http11", "httpcore.http2", "httpcore.proxy",
+)
 
 
 class Redactor:

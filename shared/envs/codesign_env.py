@@ -12,6 +12,10 @@ from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jp
+
+import shared.quiet_imports  # noqa: F401  (must run before brax and mujoco.mjx are imported)
+
+# isort: split
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 

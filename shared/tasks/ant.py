@@ -159,6 +159,8 @@ class AntTask(Task):
                                          "back-right"),
     )
     root_z_qpos = 2
+    render_azimuth = 135.0
+    render_elevation = -25.0
     stock_xml = "ant.xml"
     published_best = (0.25, 0.45, 0.65, 0.4, 0.35, 0.3, 0.25, 0.14, 0.17, 0.13)
     foot_geoms = ("left_foot_geom", "right_foot_geom", "third_foot_geom", "fourth_foot_geom")

@@ -106,6 +106,9 @@ class Task(ABC):
     stock_xml: str = ""
     # The published best design (DESIGN.md §5), a fact the design space must accept.
     published_best: tuple[float, ...] = ()
+    # Camera for pictures of a design (degrees): planar robots are seen from the side.
+    render_azimuth: float = 90.0
+    render_elevation: float = -15.0
     # Whether the evaluation score's 3-D variant includes height (all but the swimmer, as published).
     score_3d_includes_height: bool = True
 

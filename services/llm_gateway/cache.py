@@ -1,0 +1,115 @@
+"""Persistent response cache: an SQLite file (WAL) keyed by a hash of what determines an answer.
+
+The key covers the model, the messages (repair turns included), the decoding parameters and the sample
+index, so N samples of one prompt are N entries while a re-run replays each one. For the offline agents,
+whose answer is computed from the structured context, the role, phase, output kind, seed and context are
+part of the key as well. Keys are never stored: the cache holds prompts and answers only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from services.llm_gateway.request import DecodingParams, Message
+from services.llm_gateway.settings import OFFLINE_MODEL
+from services.llm_gateway.transport import ProviderAnswer
+
+KEY_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS llm_cache (
+    key TEXT PRIMARY KEY,
+    model TEXT NOT NULL,
+    role TEXT NOT NULL,
+    sample INTEGER NOT NULL,
+    request_json TEXT NOT NULL,
+    answer_json TEXT NOT NULL,
+    created_at REAL NOT NULL
+)
+"""
+
+
+def _canonical(payload: Any) -> str:
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=str)
+
+
+def cache_payload(
+    *,
+    model: str,
+    messages: Sequence[Message],
+    decoding: DecodingParams,
+    sample: int,
+    seed: int | None,
+    role: str,
+    phase: str,
+    output_kind: str,
+    context: Mapping[str, Any],
+) -> dict[str, Any]:
+    payload: dict[str, Any] = {
+        "v": KEY_VERSION,
+        "model": model,
+        "messages": [m.model_dump() for m in messages],
+        "decoding": decoding.model_dump(exclude_none=True),
+        "sample": sample,
+        "seed": seed,
+    }
+    if model == OFFLINE_MODEL:
+        payload.update(role=role, phase=phase, output_kind=output_kind, context=dict(context))
+    return payload
+
+
+def cache_key(payload: Mapping[str, Any]) -> str:
+    return hashlib.sha256(_canonical(payload).encode("utf-8")).hexdigest()
+
+
+class ResponseCache:
+    """Thread-safe; several processes may share the file (WAL, busy timeout)."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        if str(self.path) != ":memory:":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._conn = sqlite3.connect(str(self.path), check_same_thread=False, timeout=30.0)
+        self._conn.execute("PRAGMA busy_timeout=30000")
+        self.journal_mode = str(self._conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]).lower()
+        self._conn.execute("PRAGMA synchronous=NORMAL")
+        self._conn.execute(_SCHEMA)
+        self._conn.commit()
+
+    def get(self, key: str) -> ProviderAnswer | None:
+        with self._lock:
+            row = self._conn.execute("SELECT answer_json FROM llm_cache WHERE key = ?", (key,)).fetchone()
+        return None if row is None else ProviderAnswer.model_validate_json(row[0])
+
+    def put(self, key: str, payload: Mapping[str, Any], answer: ProviderAnswer, *, role: str) -> None:
+        """Store an answer; the first answer stored under a key is kept (replays stay stable)."""
+        with self._lock:
+            self._conn.execute(
+                "INSERT OR IGNORE INTO llm_cache (key, model, role, sample, request_json, answer_json, created_at)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (key, str(payload.get("model")), role, int(payload.get("sample", 0)), _canonical(payload),
+                 answer.model_dump_json(), time.time()),
+            )
+            self._conn.commit()
+
+    def request(self, key: str) -> dict[str, Any] | None:
+        """The stored request (messages, decoding, ...) of a key, for inspection."""
+        with self._lock:
+            row = self._conn.execute("SELECT request_json FROM llm_cache WHERE key = ?", (key,)).fetchone()
+        return None if row is None else json.loads(row[0])
+
+    def __len__(self) -> int:
+        with self._lock:
+            return int(self._conn.execute("SELECT COUNT(*) FROM llm_cache").fetchone()[0])
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()

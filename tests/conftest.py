@@ -1,0 +1,31 @@
+"""Fixtures shared by the whole suite. JAX compilation dominates CPU test time, so compiled
+environments are built once per session and shared."""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+import pytest  # noqa: E402
+
+
+@lru_cache(maxsize=None)
+def _compiled_stock_env(task_name: str):
+    import jax
+
+    from shared.envs import CoDesignEnv
+    from shared.tasks import get_task
+
+    task = get_task(task_name)
+    env = CoDesignEnv.from_design(task, task.design_space.default)
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+@pytest.fixture(scope="session")
+def stock_env():
+    """`stock_env(task_name) -> (env, vmapped jitted reset, vmapped jitted step)` for the default design
+    with the stock reward, compiled once per session."""
+    return _compiled_stock_env

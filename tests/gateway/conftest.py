@@ -1,0 +1,230 @@
+"""Fixtures of the gateway tests: a scripted OpenAI-compatible HTTP server and gateway factories.
+
+The server runs in a thread of the test process on 127.0.0.1 (random port) for the whole session; each
+test scripts the replies it needs (``fake_llm.script(...)``) and reads back what the server received
+(``fake_llm.hits``: path, lower-cased headers, JSON body, arrival time). Replies are built with
+``fake_llm.ok(...)``, ``fake_llm.error(status, ...)``, ``fake_llm.stall(seconds)`` and ``fake_llm.drop()``.
+litellm's real HTTP client talks to it through ``openai/<name>`` model strings with ``api_base=<url>/v1``.
+Helpers live here (and reach tests through fixtures) so that test modules import nothing from tests/.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.llm_gateway import Gateway, GatewaySettings, InMemoryLedger
+
+TEST_KEY = "sk-d2c-test-7Qv3XkP9w2LmZt8R"
+
+
+@dataclass
+class Reply:
+    """One scripted server reply."""
+
+    status: int = 200
+    content: str | None = "ok"
+    headers: dict[str, str] = field(default_factory=dict)
+    body: Any = None  # a raw JSON body instead of a chat completion
+    delay_s: float = 0.0
+    drop: bool = False  # close the connection without answering
+    prompt_tokens: int = 10
+    completion_tokens: int = 5
+
+
+def ok(content: str, *, prompt_tokens: int = 10, completion_tokens: int = 5, delay_s: float = 0.0) -> Reply:
+    return Reply(content=content, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
+                 delay_s=delay_s)
+
+
+def error(status: int, message: str = "scripted failure", *, headers: dict[str, str] | None = None) -> Reply:
+    return Reply(status=status, content=None, headers=headers or {},
+                 body={"error": {"message": message, "type": "scripted", "code": str(status)}})
+
+
+def stall(seconds: float) -> Reply:
+    return Reply(content="too late", delay_s=seconds)
+
+
+def drop() -> Reply:
+    return Reply(drop=True)
+
+
+@dataclass
+class Hit:
+    path: str
+    headers: dict[str, str]
+    body: dict[str, Any]
+    at: float
+
+    @property
+    def model(self) -> str:
+        return str(self.body.get("model"))
+
+    @property
+    def messages(self) -> list[dict[str, Any]]:
+        return list(self.body.get("messages", []))
+
+
+class FakeLLMServer:
+    ok = staticmethod(ok)
+    error = staticmethod(error)
+    stall = staticmethod(stall)
+    drop = staticmethod(drop)
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._script: deque[Reply | Callable[[dict[str, Any]], Reply]] = deque()
+        self.hits: list[Hit] = []
+        self.in_flight = 0
+        self.max_in_flight = 0
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+
+            def log_message(self, *args: Any) -> None:
+                return
+
+            def do_POST(self) -> None:  # noqa: N802 (http.server naming)
+                length = int(self.headers.get("content-length", 0))
+                body = json.loads(self.rfile.read(length) or b"{}")
+                reply = server._next(self.path, {k.lower(): v for k, v in self.headers.items()}, body)
+                with server._lock:
+                    server.in_flight += 1
+                    server.max_in_flight = max(server.max_in_flight, server.in_flight)
+                try:
+                    if reply.delay_s:
+                        time.sleep(reply.delay_s)
+                    if reply.drop:
+                        self.close_connection = True
+                        self.connection.close()
+                        return
+                    payload = reply.body if reply.body is not None else _completion(body, reply)
+                    data = json.dumps(payload).encode()
+                    self.send_response(reply.status)
+                    self.send_header("content-type", "application/json")
+                    self.send_header("content-length", str(len(data)))
+                    for name, value in reply.headers.items():
+                        self.send_header(name, value)
+                    self.end_headers()
+                    self.wfile.write(data)
+                except OSError:  # the client gave up (timeout test)
+                    pass
+                finally:
+                    with server._lock:
+                        server.in_flight -= 1
+
+        class Server(ThreadingHTTPServer):
+            daemon_threads = True
+
+            def handle_error(self, request: Any, client_address: Any) -> None:
+                return  # a client that timed out closes its socket mid-reply: expected in tests
+
+        self.httpd = Server(("127.0.0.1", 0), Handler)
+        self.port = self.httpd.server_address[1]
+        self.url = f"http://127.0.0.1:{self.port}/v1"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def _next(self, path: str, headers: dict[str, str], body: dict[str, Any]) -> Reply:
+        with self._lock:
+            self.hits.append(Hit(path=path, headers=headers, body=body, at=time.monotonic()))
+            step = self._script.popleft() if self._script else Reply(content="UNSCRIPTED")
+        return step(body) if callable(step) else step
+
+    def script(self, *steps: Reply | Callable[[dict[str, Any]], Reply]) -> None:
+        with self._lock:
+            self._script.extend(steps)
+
+    def reset(self) -> None:
+        with self._lock:
+            self._script.clear()
+            self.hits = []
+            self.in_flight = 0
+            self.max_in_flight = 0
+
+    @property
+    def remaining(self) -> int:
+        with self._lock:
+            return len(self._script)
+
+
+def _completion(request: dict[str, Any], reply: Reply) -> dict[str, Any]:
+    return {
+        "id": f"chatcmpl-{int(time.time() * 1e6)}",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": request.get("model", "fake-model"),
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": reply.content},
+                     "finish_reason": "stop"}],
+        "usage": {"prompt_tokens": reply.prompt_tokens, "completion_tokens": reply.completion_tokens,
+                  "total_tokens": reply.prompt_tokens + reply.completion_tokens},
+    }
+
+
+@pytest.fixture(scope="session")
+def fake_llm_server() -> Iterator[FakeLLMServer]:
+    server = FakeLLMServer()
+    server.thread.start()
+    yield server
+    server.httpd.shutdown()
+    server.httpd.server_close()
+
+
+@pytest.fixture
+def fake_llm(fake_llm_server: FakeLLMServer) -> Iterator[FakeLLMServer]:
+    fake_llm_server.reset()
+    yield fake_llm_server
+    fake_llm_server.reset()
+
+
+def http_settings(server: FakeLLMServer, tmp_path: Path, **llm: Any) -> GatewaySettings:
+    """Settings for ``openai/fake-model`` on the fake server, with test-sized timeouts and backoff."""
+    values: dict[str, Any] = {
+        "model": "openai/fake-model",
+        "api_key": TEST_KEY,
+        "api_base": server.url,
+        "timeout_s": 2.0,
+        "retry": {"max_retries": 3, "base_delay_s": 0.01, "max_delay_s": 0.05, "jitter": 0.0},
+        "cache_path": str(tmp_path / "cache.sqlite"),
+    }
+    retry = llm.pop("retry", None)
+    if retry:
+        values["retry"] = {**values["retry"], **retry}
+    values.update(llm)
+    return GatewaySettings(llm=values)
+
+
+@pytest.fixture
+def api_key() -> str:
+    return TEST_KEY
+
+
+@pytest.fixture
+def make_settings(fake_llm: FakeLLMServer, tmp_path: Path) -> Callable[..., GatewaySettings]:
+    """``make_settings(**llm_settings)``: settings on the fake server (see ``http_settings``)."""
+    return lambda **llm: http_settings(fake_llm, tmp_path, **llm)
+
+
+@pytest.fixture
+def make_gateway(fake_llm: FakeLLMServer, tmp_path: Path) -> Iterator[Callable[..., Gateway]]:
+    """``make_gateway(**llm_settings)``: a gateway on the fake server with an in-memory ledger."""
+    made: list[Gateway] = []
+
+    def factory(*, ledger: Any = None, settings: GatewaySettings | None = None, **llm: Any) -> Gateway:
+        gateway = Gateway(settings or http_settings(fake_llm, tmp_path, **llm), ledger=ledger or InMemoryLedger())
+        made.append(gateway)
+        return gateway
+
+    yield factory
+    for gateway in made:
+        gateway.close()

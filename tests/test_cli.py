@@ -1,0 +1,80 @@
+"""The stable `d2c` command line: exit codes and JSON shapes that scripts depend on."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cli.main import main
+
+ANT_DEFAULT = "[0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08, 0.08]"
+
+
+def run_cli(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_tasks_json_lists_every_task_with_schema_and_default(capsys):
+    code, out, _ = run_cli(capsys, "tasks", "--json")
+    assert code == 0
+    tasks = {t["name"]: t for t in json.loads(out)["tasks"]}
+    assert set(tasks) == {"ant", "half_cheetah", "hopper", "swimmer", "walker2d"}
+    assert len(tasks["ant"]["parameters"]) == 10 and tasks["ant"]["default"][0] == 0.25
+    assert {"name", "meaning", "unit", "low", "high"} <= set(tasks["ant"]["parameters"][0])
+
+
+def test_validate_valid_and_invalid_designs(capsys):
+    assert run_cli(capsys, "design", "validate", "--task", "ant", "--params", ANT_DEFAULT, "--json")[:2] == \
+        (0, '{"valid": true, "errors": []}\n')
+    code, out, _ = run_cli(capsys, "design", "validate", "--task", "ant", "--json",
+                           "--params", "[0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08, -0.1]")
+    report = json.loads(out)
+    assert code == 2 and report["valid"] is False
+    assert report["errors"][0] == {"param": "p10", "value": -0.1, "rule": "bounds",
+                                   "message": report["errors"][0]["message"]}
+    assert "p10" in report["errors"][0]["message"]
+
+
+@pytest.mark.parametrize("params", ["[1, 2", '{"p1": 1}', '"0.25"', "[1, true]", '[1, "a"]'])
+def test_malformed_params_are_usage_errors_without_traceback(capsys, params):
+    code, out, err = run_cli(capsys, "design", "validate", "--task", "ant", "--params", params)
+    assert code == 1 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "--params" in err and "Traceback" not in err
+
+
+def test_unknown_task_and_missing_flags_exit_1(capsys):
+    code, _, err = run_cli(capsys, "design", "validate", "--task", "crab", "--params", "[]")
+    assert code == 1 and "unknown task 'crab'" in err
+    assert run_cli(capsys, "design", "validate", "--params", "[]")[0] == 1
+
+
+def test_xml_writes_validated_mjcf(tmp_path, capsys):
+    out_file = tmp_path / "ant.xml"
+    assert run_cli(capsys, "design", "xml", "--task", "ant", "--params", ANT_DEFAULT, "-o", str(out_file))[0] == 0
+    text = out_file.read_text()
+    assert text.startswith("<mujoco") and 'name="init"' in text
+    assert run_cli(capsys, "design", "xml", "--task", "ant", "--params", "[1]")[0] == 2
+
+
+def test_render_writes_a_picture_of_the_robot(tmp_path):
+    # A separate process: MuJoCo binds its GL backend once per process.
+    png = tmp_path / "ant.png"
+    proc = subprocess.run([sys.executable, "-m", "cli.main", "design", "render", "--task", "ant", "--params",
+                           ANT_DEFAULT, "-o", str(png), "--width", "160", "--height", "120"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    from PIL import Image
+
+    image = Image.open(png)
+    assert image.size == (160, 120)
+    pixels = list(image.convert("RGB").getdata())
+    # The brown robot body is in the picture, not only floor and sky.
+    assert sum(1 for r, g, b in pixels if r > g > b and r - b > 40) > 100
