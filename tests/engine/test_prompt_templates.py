@@ -1,0 +1,57 @@
+import pytest
+
+from services.orchestrator.engine.prompt_templates import (
+    PromptError,
+    judge_personas,
+    render,
+    task_text,
+    template,
+)
+
+ALL = ["design_system", "design_user", "design_thesis", "design_no_context", "design_synthesis", "design_repair",
+       "control_system", "reward_signature", "control_user", "control_output_tips", "critique_system_addition",
+       "critique_user_addition", "reward_system_addition", "reward_user_addition", "reward_repair",
+       "judge_system", "judge_user"]
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_every_template_declares_exactly_the_placeholders_it_uses(name):
+    import re
+
+    t = template(name)
+    used = set(re.findall(r"\{([a-z_]+)\}", t.body))
+    # Declared variables are all used; other {name} tokens are literal (JSON, masked-XML params).
+    assert set(t.variables) <= used
+    assert t.body.strip()
+
+
+def test_render_substitutes_only_declared_variables():
+    text = render("design_user", task_description="run", masked_xml="<mujoco {p1}/>", parameter_count=10)
+    assert "achieve the following task: run" in text
+    assert "<mujoco {p1}/>" in text  # the masked XML keeps its placeholders
+    assert '"parameters": [<p1>, <p2>, ..., <p10>]' in text
+
+
+def test_render_refuses_missing_and_unexpected_variables():
+    with pytest.raises(PromptError, match=r"missing \['traceback_msg'\]"):
+        render("reward_repair")
+    with pytest.raises(PromptError, match=r"unexpected \['bogus'\]"):
+        render("reward_repair", traceback_msg="x", bogus=1)
+    with pytest.raises(PromptError, match="no prompt template"):
+        template("nope")
+
+
+def test_paper_prompts_are_verbatim():
+    assert "Keep the entire critique to ONE concise sentence" in render("critique_user_addition")
+    assert render("reward_repair", traceback_msg="boom").startswith(
+        "## Error\nExecuting the reward function code above produced this exact error:\n\nboom")
+    personas = judge_personas()
+    assert list(personas) == ["speed", "stability", "efficiency", "novelty"]
+    assert "structurally distinct from archive entries" in personas["novelty"]["system"]
+
+
+def test_ant_task_texts_exist():
+    assert "quadruped" in task_text("ant", "environment")
+    assert "{p10}" in task_text("ant", "masked")
+    with pytest.raises(PromptError):
+        task_text("crab", "environment")
