@@ -1,9 +1,12 @@
 """Persistent response cache: an SQLite file (WAL) keyed by a hash of what determines an answer.
 
-The key covers the model, the messages (repair turns included), the decoding parameters and the sample
-index, so N samples of one prompt are N entries while a re-run replays each one. For the offline agents,
-whose answer is computed from the structured context, the role, phase, output kind, seed and context are
-part of the key as well. Keys are never stored: the cache holds prompts and answers only.
+The key covers the model, the messages (repair turns included), the decoding parameters, the sample
+index, and the request's place in a run: seed, round, phase, role and candidate index. So N samples of one
+prompt are N entries, an identical prompt in another round or search seed (a zero-shot baseline asks the
+same prompt every round) gets its own answer, and a re-run or resumed run with the same seed replays every
+answer (run_id is not part of the key). For the offline agents, whose answer is computed from the
+structured context, the output kind and the context are part of the key as well. Provider keys are never
+stored: the cache holds prompts and answers only.
 """
 
 from __future__ import annotations
@@ -36,8 +39,19 @@ CREATE TABLE IF NOT EXISTS llm_cache (
 """
 
 
+def _json_default(value: Any) -> Any:
+    """Context values beyond JSON: arrays by their full contents (``str`` of a big array elides), models by dump."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "model_dump"):
+        return value.model_dump(mode="json")
+    if isinstance(value, set | frozenset):
+        return sorted(value, key=repr)
+    return str(value)
+
+
 def _canonical(payload: Any) -> str:
-    return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=str)
+    return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=_json_default)
 
 
 def cache_payload(
@@ -47,8 +61,10 @@ def cache_payload(
     decoding: DecodingParams,
     sample: int,
     seed: int | None,
-    role: str,
+    round: int,
     phase: str,
+    role: str,
+    index: int,
     output_kind: str,
     context: Mapping[str, Any],
 ) -> dict[str, Any]:
@@ -59,9 +75,13 @@ def cache_payload(
         "decoding": decoding.model_dump(exclude_none=True),
         "sample": sample,
         "seed": seed,
+        "round": round,
+        "phase": phase,
+        "role": role,
+        "index": index,
     }
     if model == OFFLINE_MODEL:
-        payload.update(role=role, phase=phase, output_kind=output_kind, context=dict(context))
+        payload.update(output_kind=output_kind, context=dict(context))
     return payload
 
 

@@ -2,7 +2,7 @@
 
 complete(request):
   for each attempt (the first answer, then up to N repairs):
-    cache lookup (key: model, messages, decoding, sample, seed [+ context for offline])
+    cache lookup (key: model, messages, decoding, sample, seed, round, phase, role, index [+ context offline])
     on a miss: for each model of the chain (primary, then fallbacks):
       up to 1 + max_retries tries, each holding a per-provider concurrency slot,
       backing off exponentially with jitter (Retry-After honoured) on transient failures
@@ -20,6 +20,7 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 from services.llm_gateway.cache import ResponseCache, cache_key, cache_payload
@@ -47,18 +48,14 @@ from services.llm_gateway.transport import LiteLLMTransport, ProviderAnswer, Tra
 logger = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True, slots=True)
 class _Answered:
-    """An answer of one attempt with where it came from."""
+    """The answer of one attempt, and where it came from."""
 
-    __slots__ = ("answer", "cache_hit", "latency_s", "route", "try_index")
-
-    def __init__(self, answer: ProviderAnswer, cache_hit: bool, latency_s: float, route: Route | None,
-                 try_index: int) -> None:
-        self.answer = answer
-        self.cache_hit = cache_hit
-        self.latency_s = latency_s
-        self.route = route
-        self.try_index = try_index
+    answer: ProviderAnswer
+    cache_hit: bool
+    latency_s: float
+    try_index: int
 
 
 class Gateway:
@@ -121,8 +118,8 @@ class Gateway:
         for attempt in range(max_repairs + 1):
             payload = cache_payload(
                 model=primary, messages=messages, decoding=request.decoding, sample=request.sample,
-                seed=request.seed, role=request.role, phase=request.phase,
-                output_kind=request.output.kind.value, context=request.context,
+                seed=request.seed, round=request.round, phase=request.phase, role=request.role,
+                index=request.index, output_kind=request.output.kind.value, context=request.context,
             )
             key = cache_key(payload)
             answered = self._answer(request, request_id, routes, messages, attempt, feedback, key, payload)
@@ -216,7 +213,7 @@ class Gateway:
         if self.cache is not None and llm.cache_mode is not CacheMode.OFF:
             cached = self.cache.get(key)
             if cached is not None:
-                return _Answered(cached, True, 0.0, None, 0)
+                return _Answered(cached, cache_hit=True, latency_s=0.0, try_index=0)
             if llm.cache_mode is CacheMode.CACHE_ONLY:
                 self._record(request, request_id, primary, primary, attempt, 0, Outcome.CACHE_MISS, key=key,
                              error="no cached answer in cache-only mode")
@@ -263,7 +260,7 @@ class Gateway:
                 latency = time.monotonic() - started
                 if self.cache is not None and llm.cache_mode is CacheMode.READ_WRITE:
                     self.cache.put(key, payload, answer, role=request.role)
-                return _Answered(answer, False, latency, route, try_index)
+                return _Answered(answer, cache_hit=False, latency_s=latency, try_index=try_index)
         raise ProviderUnavailableError(request.role, failures)
 
     def _scrubbed(self, error: TransportError) -> TransportError:

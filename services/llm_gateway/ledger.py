@@ -20,6 +20,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from services.llm_gateway.errors import FailureKind
 
+# Report order of the debate's phases and roles; others follow in order of first appearance.
+PHASE_ORDER = ("thesis", "antithesis", "critique", "synthesis", "reward", "judge", "reflection")
+ROLE_ORDER = ("design", "critique", "reward", "judge", "reflection", "single_agent")
+
+
+def _rank(order: tuple[str, ...], name: str) -> int:
+    return order.index(name) if name in order else len(order)
+
 
 class Outcome(StrEnum):
     OK = "ok"  # answered and valid
@@ -220,7 +228,7 @@ def _totals(phase: str, role: str, rounds: int, entries: list[LedgerEntry]) -> C
 
 
 def summarize(entries: Iterable[LedgerEntry]) -> dict[str, RunTotals]:
-    """Totals per run, per (phase, role) component and per phase, in order of first appearance."""
+    """Totals per run, per (phase, role) component and per phase, in the debate's order (PHASE_ORDER)."""
     by_run: dict[str, list[LedgerEntry]] = {}
     for entry in entries:
         by_run.setdefault(entry.run_id, []).append(entry)
@@ -232,10 +240,15 @@ def summarize(entries: Iterable[LedgerEntry]) -> dict[str, RunTotals]:
         for e in run_entries:
             components.setdefault((e.phase, e.role), []).append(e)
             phases.setdefault(e.phase, []).append(e)
+        first_seen = {key: i for i, key in enumerate(components)}
+        component_keys = sorted(components, key=lambda k: (_rank(PHASE_ORDER, k[0]), _rank(ROLE_ORDER, k[1]),
+                                                           first_seen[k]))
+        phase_seen = {key: i for i, key in enumerate(phases)}
+        phase_keys = sorted(phases, key=lambda p: (_rank(PHASE_ORDER, p), phase_seen[p]))
         summary[run_id] = RunTotals(
             run_id=run_id, rounds=rounds,
-            components=[_totals(p, r, rounds, es) for (p, r), es in components.items()],
-            phases=[_totals(p, "*", rounds, es) for p, es in phases.items()],
+            components=[_totals(p, r, rounds, components[(p, r)]) for p, r in component_keys],
+            phases=[_totals(p, "*", rounds, phases[p]) for p in phase_keys],
             total=_totals("total", "*", rounds, run_entries),
         )
     return summary

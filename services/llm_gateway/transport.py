@@ -153,9 +153,11 @@ class LiteLLMTransport:
         message = self._redactor.scrub(f"{type(exc).__name__}: {exc}")[:2000]
         status = getattr(exc, "status_code", None)
         status = status if isinstance(status, int) else None
-        if isinstance(exc, openai.APITimeoutError):
+        # litellm re-raises a dropped connection as InternalServerError(500): look down the exception chain.
+        chain = _exception_chain(exc)
+        if any(isinstance(e, openai.APITimeoutError | TimeoutError) for e in chain):
             return TransportError(FailureKind.TIMEOUT, model, message, status_code=None)
-        if isinstance(exc, openai.APIConnectionError):
+        if any(isinstance(e, openai.APIConnectionError | ConnectionError) for e in chain):
             return TransportError(FailureKind.CONNECTION_ERROR, model, message, status_code=None)
         if status == 429:
             return TransportError(FailureKind.RATE_LIMITED, model, message, status_code=429,
@@ -166,6 +168,15 @@ class LiteLLMTransport:
             return TransportError(FailureKind.SERVER_ERROR, model, message, status_code=status,
                                   retry_after_s=parse_retry_after(_response_headers(exc)))
         return TransportError(FailureKind.REJECTED, model, message, status_code=status)
+
+
+def _exception_chain(exc: BaseException, limit: int = 16) -> list[BaseException]:
+    chain: list[BaseException] = []
+    current: BaseException | None = exc
+    while current is not None and len(chain) < limit and all(current is not seen for seen in chain):
+        chain.append(current)
+        current = current.__cause__ or current.__context__
+    return chain
 
 
 def _response_headers(exc: Exception) -> Mapping[str, str] | None:

@@ -60,6 +60,12 @@ def drop() -> Reply:
 
 
 @dataclass
+class _Flight:
+    now: int = 0
+    max: int = 0
+
+
+@dataclass
 class Hit:
     path: str
     headers: dict[str, str]
@@ -85,8 +91,7 @@ class FakeLLMServer:
         self._lock = threading.Lock()
         self._script: deque[Reply | Callable[[dict[str, Any]], Reply]] = deque()
         self.hits: list[Hit] = []
-        self.in_flight = 0
-        self.max_in_flight = 0
+        self._flight = _Flight()
         server = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -100,8 +105,9 @@ class FakeLLMServer:
                 body = json.loads(self.rfile.read(length) or b"{}")
                 reply = server._next(self.path, {k.lower(): v for k, v in self.headers.items()}, body)
                 with server._lock:
-                    server.in_flight += 1
-                    server.max_in_flight = max(server.max_in_flight, server.in_flight)
+                    flight = server._flight  # a handler still stalled from an earlier test counts elsewhere
+                    flight.now += 1
+                    flight.max = max(flight.max, flight.now)
                 try:
                     if reply.delay_s:
                         time.sleep(reply.delay_s)
@@ -122,7 +128,7 @@ class FakeLLMServer:
                     pass
                 finally:
                     with server._lock:
-                        server.in_flight -= 1
+                        flight.now -= 1
 
         class Server(ThreadingHTTPServer):
             daemon_threads = True
@@ -149,8 +155,13 @@ class FakeLLMServer:
         with self._lock:
             self._script.clear()
             self.hits = []
-            self.in_flight = 0
-            self.max_in_flight = 0
+            self._flight = _Flight()
+
+    @property
+    def max_in_flight(self) -> int:
+        """The most requests the server handled at once since the last reset."""
+        with self._lock:
+            return self._flight.max
 
     @property
     def remaining(self) -> int:

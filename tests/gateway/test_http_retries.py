@@ -219,3 +219,34 @@ def test_unknown_bare_model_is_a_config_error(make_gateway):
     gateway = make_gateway()
     with pytest.raises(GatewayConfigError, match="'my-model'.*'<provider>/<model>'"):
         gateway.complete(_request(model="my-model"))
+
+
+def test_acomplete_answers_from_an_event_loop(fake_llm, make_gateway):
+    import asyncio
+
+    fake_llm.script(fake_llm.ok("one", delay_s=0.2), fake_llm.ok("two", delay_s=0.2))
+    gateway = make_gateway()
+
+    async def both():
+        return await asyncio.gather(gateway.acomplete(_request("a")), gateway.acomplete(_request("b")))
+
+    results = asyncio.run(both())
+    assert sorted(r.value for r in results) == ["one", "two"]
+    assert fake_llm.max_in_flight == 2
+
+
+@pytest.mark.filterwarnings("ignore:Item.*ReadOnly. qualifier:UserWarning")  # litellm's Gemini types
+@pytest.mark.parametrize(("model", "path", "key_header"), [
+    ("anthropic/claude-sonnet-4-5", "/v1/messages", "x-api-key"),
+    ("gemini/gemini-2.5-pro", "/models/gemini-2.5-pro:generateContent", "x-goog-api-key"),
+])
+def test_native_provider_clients_do_not_retry_either(fake_llm, make_gateway, api_key, model, path, key_header):
+    """Anthropic and Gemini go through litellm's own HTTP handler, not the OpenAI SDK: one request per try."""
+    fake_llm.script(fake_llm.error(500), fake_llm.error(500))
+    gateway = make_gateway(model=model, api_base=fake_llm.url.removesuffix("/v1"), retry={"max_retries": 1})
+    with pytest.raises(ProviderUnavailableError):
+        gateway.complete(_request())
+    assert len(fake_llm.hits) == 2  # the first try and the gateway's one retry
+    assert {h.path for h in fake_llm.hits} == {path}
+    assert all(h.headers[key_header] == api_key for h in fake_llm.hits)
+    assert [e.outcome for e in gateway.ledger.entries()] == [Outcome.SERVER_ERROR] * 2

@@ -77,7 +77,9 @@ class OfflineAgent:
                 f"the offline {role!r} agent answers {' or '.join(k.value for k in allowed)}, "
                 f"but the request expects output kind {output_kind.value!r}"
             )
-        run_seed = seed if seed is not None else int(context.get("seed", 0))
+        run_seed = seed if seed is not None else context.get("seed", 0)
+        if isinstance(run_seed, bool) or not isinstance(run_seed, int):
+            raise OfflineContextError(f"seed must be an integer (request.seed or context['seed']), got {run_seed!r}")
         rng = rng_for(run_seed, sample, role, phase, attempt)
         if effective_role == "design":
             ctx = parse_context(DesignContext, role, context)
