@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import json
 import re
 from collections.abc import Sequence
@@ -11,6 +10,7 @@ from typing import Any, NamedTuple
 from pydantic import BaseModel, ValidationError
 
 from services.llm_gateway.request import ERROR_PLACEHOLDER, Message, OutputKind, OutputSpec, Validator
+from shared.python_source import parse_source
 
 _FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[^\n]*\n(.*?)```", re.DOTALL)
 _PYTHON_TAGS = {"python", "py", "python3"}
@@ -94,7 +94,7 @@ def parse_python(text: str) -> Parsed:
     if not code.strip():
         return Parsed(None, ["the ```python block is empty"])
     try:
-        ast.parse(code)
+        parse_source(code)
     except SyntaxError as exc:
         line = (exc.text or "").strip()
         where = f"line {exc.lineno}, column {exc.offset}" if exc.lineno else "unknown position"

@@ -1,0 +1,60 @@
+"""What a user asks for: the run specification (the fields of `d2c run` and `POST /api/runs`)."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from shared.tasks import TASK_NAMES
+
+
+class Method(StrEnum):
+    """D2C, its ablations and the paper's baselines."""
+
+    D2C = "d2c"
+    ZERO_SHOT = "zero_shot"
+    SINGLE_AGENT = "single_agent"
+    THESIS_ONLY = "thesis_only"
+    NO_JUDGES = "no_judges"
+    EUREKA = "eureka"
+    BO = "bo"
+    ROBOMORE = "robomore"
+    DEFAULT = "default"
+
+
+class RunSpec(BaseModel):
+    """One search: a method on a task with its budgets. Defaults are the paper's (80 candidates)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    task: str
+    method: Method = Method.D2C
+    rounds: Annotated[int, Field(ge=1, le=100)] = 5
+    designs: Annotated[int, Field(ge=1, le=64, description="N_m: synthesis designs per round")] = 4
+    rewards: Annotated[int, Field(ge=1, le=64, description="N_r: reward programs per design")] = 4
+    budget: str = Field("paper", description="training budget profile: smoke or paper")
+    llm: str = Field("offline", description="model string (litellm) or 'offline'")
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
+    top_k: Annotated[int, Field(ge=1, le=50, description="archive entries in the digest")] = 5
+    design_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+    reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+
+    @field_validator("task")
+    @classmethod
+    def _known_task(cls, value: str) -> str:
+        if value not in TASK_NAMES:
+            raise ValueError(f"unknown task {value!r}; choose one of: {', '.join(TASK_NAMES)}")
+        return value
+
+    @field_validator("budget")
+    @classmethod
+    def _known_budget(cls, value: str) -> str:
+        if value not in ("smoke", "paper"):
+            raise ValueError(f"unknown budget {value!r}; choose smoke or paper")
+        return value
+
+    @property
+    def candidates_per_round(self) -> int:
+        return self.designs * self.rewards

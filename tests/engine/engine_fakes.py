@@ -1,0 +1,60 @@
+"""Fakes for the engine's ports: a trainer that scores designs by formula, and an offline gateway
+whose answers a test can override per (role, phase, index, attempt)."""
+
+from __future__ import annotations
+
+import hashlib
+
+from services.llm_gateway.offline.agent import OfflineTransport
+from services.llm_gateway.transport import ProviderAnswer, TransportCall
+from services.orchestrator.engine.ports import TrainingOutcome
+
+
+class FakeTrainer:
+    """S = 1000 * sum(params) + a small reward-dependent term; fails jobs whose id is listed."""
+
+    def __init__(self, fail: set[str] | None = None):
+        self.jobs = []
+        self.fail = fail or set()
+
+    def train(self, jobs):
+        for job in jobs:
+            self.jobs.append(job)
+            if job.candidate_id in self.fail:
+                yield TrainingOutcome(candidate_id=job.candidate_id, ok=False, error="diverged")
+                continue
+            bonus = int(hashlib.sha256((job.reward_source or "").encode()).hexdigest()[:4], 16) % 100
+            s = 1000.0 * sum(job.params) + bonus
+            yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s, s_3d=1.1 * s,
+                                  metrics={"forward_velocity": s / 1000, "episode_length": 400.0,
+                                           "uprightness": 0.9, "control_energy": 3.0, "fall_rate": 0.1})
+
+
+class ScriptedTransport:
+    """The offline agents, except where `script[(role, phase, index_or_None, attempt)]` gives the text."""
+
+    def __init__(self):
+        self.offline = OfflineTransport()
+        self.script: dict[tuple, str] = {}
+        self.calls: list[TransportCall] = []
+
+    def send(self, call: TransportCall) -> ProviderAnswer:
+        self.calls.append(call)
+        index = call.context.get("_index")
+        for key in ((call.role, call.phase, index, call.attempt), (call.role, call.phase, None, call.attempt)):
+            if key in self.script:
+                return ProviderAnswer(text=self.script[key], model="offline")
+        return self.offline.send(call)
+
+
+class FakeRewardChecks:
+    """Rejects programs that mention `bad_key` (as the sandbox rejects unknown metrics keys)."""
+
+    def __init__(self):
+        self.checked = 0
+
+    def check(self, task, source):
+        self.checked += 1
+        return ["line 3: metrics key 'bad_key' is not documented"] if "bad_key" in source else None
+
+
