@@ -12,7 +12,7 @@ import pytest
 from shared.design_space import FLOOR_CLEARANCE
 from shared.tasks import TASK_NAMES, get_task
 
-TASKS = [get_task(n) for n in TASK_NAMES if __import__("importlib.util").util.find_spec(f"shared.tasks.{n}")]
+TASKS = [get_task(n) for n in TASK_NAMES]
 ids = [t.name for t in TASKS]
 
 

@@ -229,7 +229,8 @@ class PlanarLegTask(Task):
             "pitch": state.q[2],
             "pitch_rate": state.qd[2],
             "up_z": jp.cos(state.q[2]),
-            "angular_velocity": state.xd.ang[0],
+            # Exact and current: rooty is the torso's only rotation (Brax's xd trails q by one substep).
+            "angular_velocity": jp.zeros(3).at[1].set(state.qd[2]),
             "joint_angles": state.q[3:],
             "joint_velocities": state.qd[3:],
             "foot_contact": self.foot_contact(state),
@@ -263,8 +264,8 @@ def planar_metric_specs(joints: str, n_joints: int, feet: str, n_feet: int, heig
         MetricSpec("pitch", (), "torso angle (rooty, rad): 0 upright, positive leans the torso forward (+x)"),
         MetricSpec("pitch_rate", (), "torso angular velocity about y (rad/s), the time derivative of pitch"),
         MetricSpec("up_z", (), "z-component of the torso's up axis, cos(pitch): 1 upright, 0 lying flat"),
-        MetricSpec("angular_velocity", (3,), "torso angular velocity (wx, wy, wz) in the world frame (rad/s); "
-                                             "planar, so only wy = pitch_rate is non-zero"),
+        MetricSpec("angular_velocity", (3,), "torso angular velocity (wx, wy, wz) in the world frame (rad/s): "
+                                             "(0, pitch_rate, 0), the body is planar"),
         MetricSpec("joint_angles", (n_joints,), f"hinge angles (rad), actuator order {joints}"),
         MetricSpec("joint_velocities", (n_joints,), "hinge angular velocities (rad/s), same order"),
         MetricSpec("foot_contact", (n_feet,), f"1.0 where a foot touches the floor: {feet}"),
