@@ -2,7 +2,9 @@
 
 This only binds the names the contract promises (`jax`, `jp`, `Array`, `Dict`, `Tuple`, ...) and
 calls the result. It does not decide whether code is safe to run: untrusted programs must pass
-`shared.rewards.checks` first (see docs/reward-safety.md).
+`shared.rewards.check` first, and trainers obtain callables only through
+`shared.rewards.program.load_checked` (see docs/reward-safety.md). The trusted shipped programs
+(`shared/rewards/programs/`) are compiled here directly.
 """
 
 from __future__ import annotations
@@ -14,15 +16,24 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jp
 
+from shared.rewards.allowlist import SAFE_BUILTINS
+
 RewardFn = Callable[..., object]
 ENTRY_POINT = "compute_reward"
 SIGNATURE = ("obs", "action", "prev_action", "dt", "metrics")
+DEFAULT_FILENAME = "<reward>"
+
+
+def program_filename(sha256: str) -> str:
+    """The pseudo-filename a program is compiled under; error reports find the user's frames by it."""
+    return f"<reward:{sha256[:12]}>"
 
 
 def contract_namespace() -> dict[str, object]:
     """The only globals a reward program sees."""
     return {
         "__builtins__": {name: getattr(builtins, name) for name in SAFE_BUILTINS},
+        "__name__": "reward_program",
         "jax": jax,
         "jp": jp,
         "Array": jax.Array,
@@ -33,12 +44,7 @@ def contract_namespace() -> dict[str, object]:
     }
 
 
-# Builtins a reward may use; everything that reaches the host (open, __import__, ...) is absent.
-SAFE_BUILTINS = ("abs", "min", "max", "float", "int", "len", "range", "dict", "tuple", "list", "zip",
-                 "enumerate", "sum", "bool", "isinstance", "round", "pow")
-
-
-def compile_reward(source: str, filename: str = "<reward>") -> RewardFn:
+def compile_reward(source: str, filename: str = DEFAULT_FILENAME) -> RewardFn:
     """The `compute_reward` function defined by `source`."""
     namespace = contract_namespace()
     exec(compile(source, filename, "exec"), namespace)  # noqa: S102 - see module docstring
