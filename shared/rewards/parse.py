@@ -16,6 +16,7 @@ from __future__ import annotations
 import ast
 from dataclasses import dataclass, field
 
+from shared.python_source import parse_source
 from shared.rewards.allowlist import ALLOWED_PATHS, CONTRACT_MODULES, CONTRACT_VALUES, MODULE_PATHS
 from shared.rewards.compile import ENTRY_POINT, SIGNATURE
 from shared.rewards.limits import CheckLimits
@@ -137,7 +138,7 @@ def parse_program(source: str, limits: CheckLimits | None = None) -> ParsedProgr
         return _fail(source, Kind.TOO_LARGE, f"the program has {n_lines} lines; the limit is {limits.max_lines}",
                      hint="a reward needs a few dozen lines; remove unused code")
     try:
-        tree = ast.parse(source, filename="<reward>", mode="exec")
+        tree = parse_source(source, filename="<reward>", mode="exec")
     except SyntaxError as exc:
         line = exc.lineno
         return _fail(source, Kind.SYNTAX_ERROR, f"{type(exc).__name__}: {exc.msg}", line=line,

@@ -28,6 +28,7 @@ import jax.extend.core as jcore
 import jax.numpy as jp
 import numpy as np
 
+from shared.python_source import parse_source
 from shared.rewards.compile import ENTRY_POINT, compile_reward
 from shared.rewards.contract import MAX_COMPONENT_KEY_CHARS, RESERVED_COMPONENT_KEYS, ContractShapes
 from shared.rewards.limits import CheckLimits
@@ -83,7 +84,7 @@ def user_line_from_eqn(eqn: Any, filename: str) -> int | None:
 
 def return_line(source: str) -> int | None:
     """The line of the last `return` in compute_reward (where a bad return value is reported)."""
-    tree = ast.parse(source)
+    tree = parse_source(source)
     for node in tree.body:
         if isinstance(node, ast.FunctionDef) and node.name == ENTRY_POINT:
             returns = [n.lineno for n in ast.walk(node) if isinstance(n, ast.Return)]
