@@ -67,7 +67,7 @@ def test_control_agent_sees_real_observation_layout_and_metrics_keys(harness):
     engine.run(spec(rounds=1, designs=1, rewards=1), "run-d")
     reward_call = next(c for c in transport.calls if c.phase == "reward")
     text = reward_call.messages[-1].content
-    assert 'metrics["up_z"]' in text and "obs[0]: torso_z" in text and "no others exist" in text
+    assert 'metrics["up_z"]' in text and "obs[0]: torso_z" in text and "read only these keys" in text
     assert reward_call.context["metrics_keys"][0] == "forward_reward"
 
 

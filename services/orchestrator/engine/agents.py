@@ -14,6 +14,7 @@ from pydantic import BaseModel, Field, field_validator
 
 from services.llm_gateway import LLMRequest, Message, OutputSpec
 from services.orchestrator.engine.prompt_templates import judge_personas, render, task_text
+from shared.rewards.contract import contract_text
 from shared.tasks.base import Task
 
 
@@ -36,19 +37,6 @@ def parameters_text(task: Task) -> str:
     for p, d in zip(task.design_space.parameters, task.design_space.default, strict=True):
         lines.append(f"- `{p.name}`: {p.meaning} ({p.unit}; bounds [{p.low:g}, {p.high:g}]; stock {d:g})")
     return "\n".join(lines)
-
-
-def contract_text(task: Task) -> str:
-    """The observation layout and metrics keys, as the control agent is shown them."""
-    return ("a Brax environment on MuJoCo MJX. The reward function receives:\n"
-            f"- obs: the observation vector, shape ({task.obs_size},):\n{_indent(task.observation_layout_text())}\n"
-            f"- action, prev_action: the current and previous actions, shape ({task.action_size},), in [-1, 1]\n"
-            f"- dt: the control time step in seconds ({task.physics.dt:g})\n"
-            f"- metrics: a dict with exactly these keys (no others exist):\n{_indent(task.metrics_text())}")
-
-
-def _indent(text: str) -> str:
-    return "\n".join("    " + line for line in text.splitlines())
 
 
 def design_validator(task: Task) -> Callable[[DesignAnswer], list[str] | None]:

@@ -1,0 +1,71 @@
+"""The engine's ports, implemented by the real services: trainers and the reward sandbox.
+
+Kept out of the engine so its logic never imports JAX, Ray or the sandbox.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+
+from services.orchestrator.engine.ports import TrainingOutcome
+from services.trainer_worker.job import TrainingJob
+from services.trainer_worker.result import CandidateResult
+
+# Evaluation summary fields the judges and the analysis read (docs/evaluation.md).
+_JUDGE_FIELDS = ("forward_velocity", "control_energy", "energy_per_metre", "episode_length", "fall_rate",
+                 "uprightness", "displacement", "forward_displacement", "episode_return")
+
+
+def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: int = 1) -> TrainingOutcome:
+    stochastic = result.evaluation["stochastic"]
+    metrics: dict[str, float] = {"score": result.s, "score_3d": result.s_3d, "score_std": result.s_std}
+    for name in _JUDGE_FIELDS:
+        value = getattr(stochastic, name)
+        if value is not None:
+            metrics[name] = float(value)
+    metrics.update({f"reward_{k}": float(v) for k, v in stochastic.reward_components.items()})
+    deterministic = result.evaluation.get("deterministic")
+    if deterministic is not None:
+        metrics["score_deterministic"] = deterministic.s
+    metrics["train_env_steps"] = float(result.steps.actual)
+    metrics["train_steps_per_second"] = float(result.timing.steps_per_second)
+    metrics["train_wall_time_s"] = float(result.timing.wall_time_s)
+    return TrainingOutcome(candidate_id=result.candidate_id, ok=True, s=result.s, s_3d=result.s_3d, metrics=metrics,
+                           attempts=attempts, artifact_dir=artifact_dir)
+
+
+class LocalTrainer:
+    """Trains candidates one after another in this process (no Ray): the embedded default."""
+
+    def __init__(self, progress: Callable | None = None):
+        self.progress = progress
+
+    def train(self, jobs: Sequence[TrainingJob]) -> Iterator[TrainingOutcome]:
+        from services.trainer_worker.errors import CandidateRejected
+        from services.trainer_worker.training import train_candidate
+
+        for job in jobs:
+            try:
+                result = train_candidate(job, self.progress)
+            except CandidateRejected as exc:
+                yield TrainingOutcome(candidate_id=job.candidate_id, ok=False, error=f"rejected {exc.part}: {exc}")
+                continue
+            except Exception as exc:  # a crash in one candidate never aborts the run
+                yield TrainingOutcome(candidate_id=job.candidate_id, ok=False, error=f"{type(exc).__name__}: {exc}")
+                continue
+            yield outcome_from_result(result, job.artifact_dir)
+
+
+class SandboxRewardChecks:
+    """Every reward program goes through the sandbox's layers; the report text drives the repair."""
+
+    def __init__(self, dry_run: bool = True):
+        self.dry_run = dry_run
+
+    def check(self, task: str, source: str) -> list[str] | None:
+        from shared.rewards.check import check_source
+
+        report = check_source(source, task, dry_run=self.dry_run)
+        if report.ok:
+            return None
+        return [report.feedback_text()]
