@@ -50,8 +50,16 @@ def test_paper_prompts_are_verbatim():
     assert "structurally distinct from archive entries" in personas["novelty"]["system"]
 
 
-def test_ant_task_texts_exist():
-    assert "quadruped" in task_text("ant", "environment")
-    assert "{p10}" in task_text("ant", "masked")
+@pytest.mark.parametrize("task", ["ant", "half_cheetah", "hopper", "swimmer", "walker2d"])
+def test_every_task_has_its_design_prompt_texts(task):
+    from shared.tasks import get_task
+
+    size = get_task(task).design_space.size
+    assert task_text(task, "environment") and task_text(task, "constraints")
+    masked = task_text(task, "masked")
+    assert masked.startswith("<mujoco") and f"{{p{min(size, 6)}" in masked
+
+
+def test_unknown_task_text_is_an_error():
     with pytest.raises(PromptError):
         task_text("crab", "environment")
