@@ -70,3 +70,24 @@ def design_features(task: Task, params: Sequence[float]) -> DesignFeatures:
             limb_ratio = float(chain[0] / chain[-1])
     return DesignFeatures(total_mass=total_mass, com_height=com_height, support_width=max(support_width, 1e-3),
                           limb_ratio=limb_ratio)
+
+
+def body_volume(task: Task, params: Sequence[float]) -> float:
+    """Total volume of the robot's geoms (m³): capsules and spheres, the floor excluded."""
+    import math
+
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_string(task.design_space.to_xml(params))
+    volume = 0.0
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] == 0:
+            continue
+        r, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
+            # The ant's foot spheres sit inside the shin capsules' end caps: no extra volume.
+            if model.geom(g).name not in task.foot_geoms:
+                volume += (4.0 / 3.0) * math.pi * r**3
+        elif model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            volume += math.pi * r**2 * 2.0 * half + (4.0 / 3.0) * math.pi * r**3
+    return volume

@@ -181,3 +181,38 @@ def test_bad_specs_are_rejected_with_the_field_named():
         RunSpec(task="crab")
     with pytest.raises(ValueError, match="rounds"):
         RunSpec(task="ant", rounds=0)
+
+
+def test_eureka_searches_rewards_on_the_stock_body_with_reflection(harness):
+    engine, _, ledger, trainer, _, transport, _ = harness()
+    out = engine.run(spec(method=Method.EUREKA, rounds=2, designs=2, rewards=2), "run-eureka")
+    assert len(trainer.jobs) == 8 == candidate_budget(out.spec)
+    assert {tuple(j.params) for j in trainer.jobs} == {(0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08, 0.08)}
+    assert len({j.reward_source for j in trainer.jobs}) == 8
+    second = [c for c in transport.calls if c.phase == "reward" and c.attempt == 0][4:]
+    assert second and all("Reward Reflection (iteration 2)" in c.messages[-1].content for c in second)
+    assert "task score S:" in second[0].messages[-1].content
+
+
+def test_bo_searches_bodies_with_the_stock_reward_and_scores_invalid_proposals_zero(harness):
+    engine, _, ledger, trainer, _, _, _ = harness()
+    out = engine.run(spec(method=Method.BO, rounds=4, designs=4, rewards=1), "run-bo")
+    proposals = [p for r in out.rounds for p in r.syntheses]
+    assert len(proposals) == 16 == candidate_budget(out.spec)
+    assert len(out.rounds[0].syntheses) == 10  # the random initial design
+    assert all(j.reward_source is None for j in trainer.jobs)
+    assert len(trainer.jobs) == sum(p.valid for p in proposals)
+    assert ledger.entries() == []  # no LLM in BO
+    assert out.best.s == max(c.s for c in out.archive if c.s is not None)
+
+
+def test_robomore_coarse_stage_ranks_by_score_per_volume(harness):
+    engine, _, _, trainer, _, _, _ = harness()
+    out = engine.run(spec(method=Method.ROBOMORE, rounds=3, designs=2, rewards=1), "run-robomore")
+    coarse = out.rounds[0]
+    assert len(coarse.theses) == 25 and len(coarse.rewards) == 125
+    assert "S per unit body volume" in coarse.notes[0]
+    assert len(out.rounds) == 3 and len(trainer.jobs) == len(out.archive)
+    fine_design, fine_reward = out.rounds[1], out.rounds[2]
+    assert len(fine_design.syntheses) == 2 and len({c.reward_source for c in fine_design.candidates}) == 1
+    assert len(fine_reward.rewards) == 2

@@ -67,8 +67,10 @@ class RequestFactory:
 
     def _request(self, role: str, phase: str, round_index: int, index: int, sample: int, system: str, user: str,
                  output: OutputSpec, context: dict, max_repairs: int = 0) -> LLMRequest:
+        # The sample number is unique across rounds, so agents that sample (the offline ones, or a
+        # provider honouring a seed) give each round fresh answers to an unchanged prompt.
         return LLMRequest(role=role, phase=phase, run_id=self.run_id, round=round_index, index=index,
-                          sample=sample, seed=self.seed, model=self.model, max_repairs=max_repairs,
+                          sample=round_index * 1000 + sample, seed=self.seed, model=self.model, max_repairs=max_repairs,
                           messages=[Message(role="system", content=system), Message(role="user", content=user)],
                           output=output, context={"task": self.task.name, "seed": self.seed, **context})
 
