@@ -8,7 +8,7 @@ UV := $(VENV)/bin/uv
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: install system-deps demo test lint lock clean
+.PHONY: install system-deps test-deps demo test lint lock clean
 
 install: $(STAMP) system-deps
 
@@ -19,17 +19,23 @@ $(STAMP): requirements.lock requirements-bootstrap.txt pyproject.toml
 	$(UV) pip install --quiet --python $(PY) --no-deps -e .
 	touch $@
 
-# Headless rendering needs an EGL (or OSMesa) library; Debian's packages, installed only if missing.
+# Debian packages, installed only when missing: Mesa EGL for headless MuJoCo rendering (demo and
+# tests), and chromium for the dashboard's browser test (Playwright drives /usr/bin/chromium).
+RENDER_PACKAGES = $(shell ldconfig -p | grep -q 'libEGL.so.1' || echo "libegl1 libgl1-mesa-dri libosmesa6")
+BROWSER_PACKAGES = $(shell test -x /usr/bin/chromium || echo chromium)
+apt_install = if [ -n "$(strip $(1))" ]; then echo "installing Debian packages: $(strip $(1))"; \
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(1) >/dev/null; fi
+
 system-deps:
-	@if ! ldconfig -p | grep -q 'libEGL.so.1'; then \
-	  echo "installing Mesa EGL for headless rendering"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libgl1-mesa-dri libosmesa6 >/dev/null; \
-	fi
+	@$(call apt_install,$(RENDER_PACKAGES))
+
+test-deps: system-deps
+	@$(call apt_install,$(BROWSER_PACKAGES))
 
 demo: install
 	$(VENV)/bin/d2c demo --out demo-out
 
-test: install
+test: install test-deps
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 lint: install
