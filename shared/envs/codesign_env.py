@@ -76,7 +76,8 @@ class CoDesignEnv(PipelineEnv):
         obs = self.task.observation(pipeline_state)
         reward, components = self._reward(prev, pipeline_state, obs, action, state.info["prev_action"])
         done = 1.0 - self.task.is_healthy(pipeline_state).astype(jp.float32) if self._terminate else jp.zeros(())
-        metrics = self._step_metrics(pipeline_state, action, components)
+        # Keep keys that wrappers added at reset (Brax's evaluator adds "reward").
+        metrics = {**state.metrics, **self._step_metrics(pipeline_state, action, components)}
         info = {**state.info, "prev_action": action}
         return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, done=done,
                              metrics=metrics, info=info)

@@ -1,0 +1,112 @@
+"""What a trained candidate produced: the models written to result.json and curve.json."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+RESULT_SCHEMA_VERSION = 1
+
+
+class EvaluationSummary(BaseModel):
+    """N evaluation episodes of one policy mode; every mean is over episodes (docs/evaluation.md)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    deterministic: bool
+    episodes: int
+    max_steps: int
+    s: float
+    s_std: float
+    s_3d: float
+    s_3d_std: float
+    episode_return: float
+    episode_return_std: float
+    episode_length: float
+    fall_rate: float
+    forward_velocity: float
+    control_energy: float
+    displacement: float
+    forward_displacement: float
+    energy_per_metre: float | None
+    uprightness: float
+    reward_components: dict[str, float]
+    nonfinite_reward_steps: float
+
+
+class CurvePoint(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    steps: int
+    eval_reward: float
+    s: float | None
+    time_s: float
+    source: Literal["d2c_evaluator", "brax_evaluator"]
+
+
+class StepCounts(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    requested: int
+    actual: int
+    expected: int = Field(description="what brax's epoch arithmetic predicts (hyperparams.expected_env_steps)")
+
+
+class TimingInfo(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    wall_time_s: float
+    train_time_s: float
+    eval_time_s: float
+    steps_per_second: float = Field(description="actual training env steps / train_time_s (compile included)")
+    brax_steps_per_second: float | None = Field(
+        default=None, description="brax's own training/sps of the last epoch (compile excluded)")
+
+
+class PolicyInfo(BaseModel):
+    """Enough to rebuild the inference function from policy.msgpack (policy_io.load_policy)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    file: str
+    format: Literal["flax-msgpack"] = "flax-msgpack"
+    algorithm: Literal["ppo", "sac"]
+    observation_size: int
+    action_size: int
+    normalize_observations: bool
+    network: dict[str, list[int]]
+
+
+class CandidateResult(BaseModel):
+    """result.json: written last, so its presence marks the candidate complete."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    schema_version: int = RESULT_SCHEMA_VERSION
+    candidate_id: str
+    task: str
+    fingerprint: str
+    seed: int
+    params: list[float] | None
+    xml_sha256: str
+    reward_sha256: str
+    reward_is_stock: bool
+    reward_loaded_as: Literal["shipped", "checked"]
+    algorithm: Literal["ppo", "sac"]
+    budget_profile: str
+    overrides: dict[str, int | float | bool | str | None]
+    hyperparameters: dict[str, int | float | bool | str | None]
+    steps: StepCounts
+    # Headline score: the stochastic policy, as the published code evaluated (docs/evaluation.md).
+    s: float
+    s_std: float
+    s_3d: float
+    s_3d_std: float
+    evaluation: dict[Literal["stochastic", "deterministic"], EvaluationSummary]
+    timing: TimingInfo
+    policy: PolicyInfo
+    artifacts: dict[str, str]
+    versions: dict[str, str]
+    device: dict[str, str | int]
+    created_at: str
