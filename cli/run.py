@@ -86,8 +86,8 @@ def run(args) -> int:
             s = "failed" if data["s"] is None else f"S = {data['s']:.1f}"
             print(f"[{time.perf_counter() - started:6.0f}s]   {data['candidate_id']}: {s}", file=sys.stderr)
 
-    engine = Engine(gateway, LocalTrainer(), SandboxRewardChecks(dry_run=not args.no_dry_run), store,
-                    out / "candidates", progress=progress)
+    checks = SandboxRewardChecks(dry_run=not args.no_dry_run)
+    engine = Engine(gateway, LocalTrainer(checks=checks), checks, store, out / "candidates", progress=progress)
     print(f"run {run_id}: {spec.method.value} on {spec.task}, {spec.rounds} x {spec.designs} x {spec.rewards}, "
           f"budget {spec.budget}, llm {spec.llm}", file=sys.stderr)
     try:

@@ -35,16 +35,22 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
 
 
 class LocalTrainer:
-    """Trains candidates one after another in this process (no Ray): the embedded default."""
+    """Trains candidates one after another in this process (no Ray): the embedded default.
 
-    def __init__(self, progress: Callable | None = None):
+    With `checks`, each job carries the sandbox report the engine already obtained for its reward,
+    so the trainer does not dry-run the program a second time.
+    """
+
+    def __init__(self, progress: Callable | None = None, checks: SandboxRewardChecks | None = None):
         self.progress = progress
+        self.checks = checks
 
     def train(self, jobs: Sequence[TrainingJob]) -> Iterator[TrainingOutcome]:
         from services.trainer_worker.errors import CandidateRejected
         from services.trainer_worker.training import train_candidate
 
         for job in jobs:
+            job = with_report(job, self.checks)
             try:
                 result = train_candidate(job, self.progress)
             except CandidateRejected as exc:
@@ -57,15 +63,32 @@ class LocalTrainer:
 
 
 class SandboxRewardChecks:
-    """Every reward program goes through the sandbox's layers; the report text drives the repair."""
+    """Every reward program goes through the sandbox's layers; the report text drives the repair.
+
+    Passing reports are kept (by task and source hash) for the trainers' jobs.
+    """
 
     def __init__(self, dry_run: bool = True):
         self.dry_run = dry_run
+        self.reports: dict[tuple[str, str], object] = {}
 
     def check(self, task: str, source: str) -> list[str] | None:
-        from shared.rewards.check import check_source
+        from shared.rewards.check import check_source, source_sha256
 
         report = check_source(source, task, dry_run=self.dry_run)
         if report.ok:
+            self.reports[(task, source_sha256(source))] = report
             return None
         return [report.feedback_text()]
+
+    def report_for(self, task: str, source: str):
+        from shared.rewards.check import source_sha256
+
+        return self.reports.get((task, source_sha256(source)))
+
+
+def with_report(job: TrainingJob, checks: SandboxRewardChecks | None) -> TrainingJob:
+    if checks is None or job.reward_source is None or job.reward_report is not None:
+        return job
+    report = checks.report_for(job.task, job.reward_source)
+    return job if report is None or not report.complete else job.model_copy(update={"reward_report": report})
