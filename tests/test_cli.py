@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from cli.main import main
@@ -75,6 +76,6 @@ def test_render_writes_a_picture_of_the_robot(tmp_path):
 
     image = Image.open(png)
     assert image.size == (160, 120)
-    pixels = list(image.convert("RGB").getdata())
+    pixels = [tuple(int(c) for c in px) for px in np.asarray(image.convert("RGB")).reshape(-1, 3)]
     # The brown robot body is in the picture, not only floor and sky.
     assert sum(1 for r, g, b in pixels if r > g > b and r - b > 40) > 100
