@@ -13,7 +13,7 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.demo", "cli.stats", "cli.run", "cli.train", "cli.serve")
+COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.demo", "cli.stats")
 
 
 class UsageError(Exception):
