@@ -4,7 +4,7 @@ environments are built once per session and shared."""
 from __future__ import annotations
 
 import os
-from functools import lru_cache
+from functools import cache
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
@@ -12,7 +12,7 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 import pytest  # noqa: E402
 
 
-@lru_cache(maxsize=None)
+@cache
 def _compiled_stock_env(task_name: str):
     import jax
 

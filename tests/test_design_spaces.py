@@ -56,6 +56,33 @@ def _floor_z(model: mujoco.MjModel) -> float:
 
 
 @pytest.mark.parametrize("task", TASKS, ids=ids)
+def test_designs_differ_only_in_mjx_array_fields(task):
+    """DESIGN.md §6: designs of one task stack for batched MJX — among the static (numpy) fields of
+    mjx.Model only the height-field culling bound `_impl.geom_rbound_hfield` differs, and for the
+    free-floating ant the `init` keyframe (its resting height is part of qpos); a batched trainer
+    takes both per candidate."""
+    import dataclasses
+
+    from mujoco import mjx
+
+    def static(model, prefix=""):
+        out = {}
+        for f in dataclasses.fields(model):
+            value = getattr(model, f.name)
+            if dataclasses.is_dataclass(value):
+                out.update(static(value, prefix + f.name + "."))
+            elif isinstance(value, np.ndarray):
+                out[prefix + f.name] = value
+        return out
+
+    a, b = (static(mjx.put_model(mujoco.MjModel.from_xml_string(task.design_space.to_xml(p))))
+            for p in (task.design_space.default, task.published_best))
+    assert a.keys() == b.keys()
+    expected = ["key_qpos", "_impl.geom_rbound_hfield"] if task.root_z_qpos == 2 else ["_impl.geom_rbound_hfield"]
+    assert [k for k in a if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k])] == expected
+
+
+@pytest.mark.parametrize("task", TASKS, ids=ids)
 def test_schema_is_complete_and_default_within_bounds(task):
     space = task.design_space
     assert [p.name for p in space.parameters] == [f"p{i + 1}" for i in range(space.size)]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 from collections.abc import Iterator
 from importlib import resources
@@ -159,26 +158,6 @@ def test_published_best_validates_compiles_and_starts_above_the_floor():
     assert model.geom_size[foot, 0] == pytest.approx(0.02)
 
 
-def test_designs_share_mjx_structure_except_hfield_bound():
-    """DESIGN.md §6: only `_impl.geom_rbound_hfield` differs between designs' static MJX fields."""
-    from mujoco import mjx
-
-    def static(model, prefix=""):
-        out = {}
-        for f in dataclasses.fields(model):
-            value = getattr(model, f.name)
-            if dataclasses.is_dataclass(value):
-                out.update(static(value, prefix + f.name + "."))
-            elif isinstance(value, np.ndarray):
-                out[prefix + f.name] = value
-        return out
-
-    a, b = (static(mjx.put_model(compile_design(p))) for p in (DEFAULT, TASK.published_best))
-    assert a.keys() == b.keys()
-    differ = [k for k in a if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k])]
-    assert differ == ["_impl.geom_rbound_hfield"]
-
-
 # ---- validation -------------------------------------------------------------------------------
 def with_values(**changes: object) -> list[object]:
     values: list[object] = list(DEFAULT)
@@ -302,7 +281,6 @@ def test_every_documented_metric_is_present_with_its_shape(rollout):
     contact = np.asarray(jax.vmap(TASK.foot_contact)(pick(states.pipeline_state, 0)))
     assert contact.shape == (N_STEPS, 2) and set(np.unique(contact)) == {0.0, 1.0}
     assert contact[:, 0].any() and contact[:, 1].any()
-
 
 
 def test_stock_reward_program_equals_the_stock_formula(rollout):

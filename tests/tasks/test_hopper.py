@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from importlib import resources
 from types import SimpleNamespace
@@ -241,25 +240,6 @@ def test_analytic_start_height_matches_mujoco_across_designs():
         checked += 1
 
 
-def test_designs_differ_only_in_array_fields_for_mjx_batching():
-    from mujoco import mjx
-
-    def statics(obj, prefix=""):
-        out = {}
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            if isinstance(value, np.ndarray):
-                out[prefix + f.name] = value
-            elif dataclasses.is_dataclass(value):
-                out.update(statics(value, f"{prefix}{f.name}."))
-        return out
-
-    a = statics(mjx.put_model(compiled(DEFAULT)))
-    b = statics(mjx.put_model(compiled(HOPPER.published_best)))
-    assert [k for k in a if not (a[k].shape == b[k].shape and np.array_equal(a[k], b[k]))] == \
-        ["_impl.geom_rbound_hfield"]
-
-
 # ---- observation, terminations, metrics and the stock reward ------------------------------------
 def test_observation_layout_tiles_the_stock_observation():
     fields = TASK.obs_fields
@@ -378,7 +358,6 @@ def test_stock_reward_equals_the_brax_formula(rollout):
             assert float(reward) == pytest.approx(by_hand, rel=1e-5, abs=1e-5)
             assert float(components["ctrl"]) == pytest.approx(-1e-3 * float(np.sum(action**2)), rel=1e-5)
             assert float(states[t].metrics["reward/forward"][i]) == pytest.approx(x_velocity, rel=1e-5, abs=1e-5)
-
 
 
 # Appendix D's D2C hopper reward, written against the documented metrics only (KeyError otherwise).

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import math
 from collections.abc import Iterator
 from importlib import resources
@@ -157,26 +156,6 @@ def test_published_best_needs_rk4():
         model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
         assert diverges(model)
     assert any("unstable" in w for w in caught)
-
-
-def test_designs_share_mjx_structure_except_hfield_bound():
-    """DESIGN.md §6: only `_impl.geom_rbound_hfield` differs between designs' static MJX fields."""
-    from mujoco import mjx
-
-    def static(model, prefix=""):
-        out = {}
-        for f in dataclasses.fields(model):
-            value = getattr(model, f.name)
-            if dataclasses.is_dataclass(value):
-                out.update(static(value, prefix + f.name + "."))
-            elif isinstance(value, np.ndarray):
-                out[prefix + f.name] = value
-        return out
-
-    a, b = (static(mjx.put_model(compile_design(p))) for p in (DEFAULT, TASK.published_best))
-    assert a.keys() == b.keys()
-    differ = [k for k in a if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k])]
-    assert differ == ["_impl.geom_rbound_hfield"]
 
 
 # ---- validation -------------------------------------------------------------------------------
