@@ -13,7 +13,8 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.demo", "cli.stats")
+COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.demo", "cli.stats",
+                   "cli.serve")
 
 
 class UsageError(Exception):

@@ -51,6 +51,8 @@ class Server:
 
     def __init__(self, tmp: Path, env: dict[str, str]):
         self.tmp, self.env = tmp, env
+        token = env.get("D2C_API_TOKEN")
+        self.headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -63,12 +65,16 @@ class Server:
             [sys.executable, "-m", "cli.main", "serve", "--db", f"sqlite:///{self.tmp / 'd2c.sqlite'}",
              "--data-dir", str(self.tmp / "data"), "--port", str(self.port)],
             cwd=REPO, env=self.env, stdout=log, stderr=subprocess.STDOUT)
-        wait_for(self._healthy, timeout=90, interval=0.2, what="d2c serve to answer /healthz")
+        try:
+            wait_for(self._healthy, timeout=90, interval=0.2, what="d2c serve to answer /healthz")
+        except BaseException:
+            self.stop()  # never leave a server behind
+            raise
 
     def _healthy(self) -> bool:
         assert self.proc.poll() is None, f"d2c serve exited with {self.proc.returncode}: {self.log_tail()}"
         try:
-            return httpx.get(self.url + "/healthz", timeout=2).status_code == 200
+            return httpx.get(self.url + "/healthz", headers=self.headers, timeout=2).status_code == 200
         except httpx.HTTPError:
             return False
 
@@ -89,4 +95,4 @@ class Server:
         return logs[-1].read_text()[-3000:] if logs else ""
 
     def get(self, path: str) -> dict:
-        return httpx.get(self.url + path, timeout=10).json()
+        return httpx.get(self.url + path, headers=self.headers, timeout=10).json()

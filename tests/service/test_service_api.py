@@ -10,9 +10,8 @@ from service_fakes import FormulaTrainer
 from service_helpers import run_spec, wait_for, wait_state
 
 
-def test_a_run_submitted_over_the_api_advances_to_succeeded_with_every_resource(make_service, client_for,
-                                                                              database_url):
-    service, app = make_service(database_url=database_url)
+def test_a_run_submitted_over_the_api_advances_to_succeeded_with_every_resource(make_service, client_for):
+    service, app = make_service()
     client = client_for(app)
     created = client.post("/api/runs", json=run_spec())
     assert created.status_code == 201, created.text
@@ -259,3 +258,59 @@ def test_dashboard_is_served_with_vendored_assets_only(make_service, client_for)
     for path in DASHBOARD_DIR.iterdir():
         text = path.read_text().replace("http://www.w3.org/2000/svg", "")  # a namespace name, never fetched
         assert "http://" not in text and "https://" not in text and "//cdn" not in text, path.name
+
+
+@pytest.mark.parametrize("method, candidates", [("default", 1), ("eureka", 2), ("single_agent", 2),
+                                                ("thesis_only", 2), ("zero_shot", 2), ("no_judges", 2)])
+def test_every_method_runs_through_the_service(make_service, client_for, method, candidates):
+    _, app = make_service()
+    client = client_for(app)
+    run_id = client.post("/api/runs", json=run_spec(method=method, rounds=1, rewards=1)).json()["id"]
+    run = wait_state(client, run_id)
+    assert run["state"] == "succeeded", run["error"]
+    assert run["progress"]["candidates_done"] == run["progress"]["candidate_budget"] == candidates
+    archive = client.get(f"/api/runs/{run_id}/archive").json()["candidates"]
+    assert len(archive) == candidates and archive[0]["id"] == run["best"]["candidate_id"]
+    assert client.get(archive[0]["url"]).status_code == 200
+    judges = client.get(f"/api/runs/{run_id}/rounds/1").json()["judges"]
+    assert len(judges) == (4 if method == "thesis_only" else 0)  # judges critique in d2c and thesis-only only
+
+
+def test_a_model_the_gateway_cannot_route_is_refused_at_submission(make_service, client_for):
+    _, app = make_service(executor_paused=True)
+    client = client_for(app)
+    response = client.post("/api/runs", json=run_spec(llm="azure/my-deployment"))
+    assert response.status_code == 422
+    error = response.json()["errors"][0]
+    assert (error["field"], error["value"], error["rule"]) == ("llm", "azure/my-deployment", "unusable_model")
+    assert "D2C_AZURE_API_BASE" in error["message"] or "api_base" in error["message"].lower()
+    bare = client.post("/api/runs", json=run_spec(llm="mystery-model")).json()["errors"][0]
+    assert bare["rule"] == "string_pattern_mismatch" and bare["value"] == "mystery-model"
+    assert client.get("/api/runs").json()["total"] == 0
+
+
+def test_a_shutdown_puts_the_running_run_back_in_the_queue_and_the_next_service_finishes_it(make_service,
+                                                                                          client_for, tmp_path):
+    gate = threading.Event()
+    trainer = FormulaTrainer(gate=gate)
+    first, app = make_service(trainer=trainer, data_dir=tmp_path / "shared-data")
+    client = client_for(app)
+    run_id = client.post("/api/runs", json=run_spec()).json()["id"]
+    wait_for(lambda: trainer.started, what="the first training")
+    stopper = threading.Thread(target=first.executor.stop, kwargs={"grace_s": 20})
+    stopper.start()
+    gate.set()  # the candidate in the trainer finishes, then the engine stops at the next step boundary
+    stopper.join()
+    paused = client.get(f"/api/runs/{run_id}").json()
+    assert paused["state"] == "queued" and paused["progress"]["candidates_done"] == 1
+    assert [e["data"] for e in client.get(f"/api/runs/{run_id}/events").json()["events"]
+            if e["kind"] == "state"][-1]["state"] == "queued"
+
+    second_trainer = FormulaTrainer()
+    second, app2 = make_service(trainer=second_trainer, data_dir=tmp_path / "shared-data",
+                                database_url=first.settings.resolved_database_url)
+    client2 = client_for(app2)
+    done = wait_state(client2, run_id)
+    assert done["state"] == "succeeded" and done["executions"] == 2
+    assert trainer.finished == [f"{run_id}-r1-d0-w0"] and len(second_trainer.finished) == 3
+    assert f"{run_id}-r1-d0-w0" not in second_trainer.finished

@@ -115,23 +115,26 @@ def served_candidate(make_service, client_for, tmp_path):
     return client, service, run_id, candidate, secret
 
 
-@pytest.mark.parametrize("name, status", [
-    ("../../../etc/passwd", 400),
-    ("..%2F..%2F..%2Fetc%2Fpasswd", 400),
-    ("%2Fetc%2Fpasswd", 400),
-    ("sub/../../result.json", 400),
-    ("link-out", 400),
-    ("link-in", 400),
-    (".hidden.tmp", 400),
-    ("sub", 400),
-    ("missing.json", 404),
-])
-def test_artifact_names_cannot_leave_the_candidate_folder(served_candidate, name, status):
+REFUSED_NAMES = {
+    "../../../etc/passwd": 400,
+    "..%2F..%2F..%2Fetc%2Fpasswd": 400,
+    "%2Fetc%2Fpasswd": 400,
+    "sub/../../result.json": 400,
+    "link-out": 400,  # a symlink to a file outside
+    "link-in": 400,  # a symlink, even to a file inside
+    ".hidden.tmp": 400,
+    "sub": 400,  # a folder
+    "missing.json": 404,
+}
+
+
+def test_artifact_names_cannot_leave_the_candidate_folder(served_candidate):
     client, _, _, candidate, secret = served_candidate
-    # Sent as raw ASGI requests: HTTP clients would normalise the '..' segments away before sending.
-    code, body = raw_get(client.app, f"/api/candidates/{candidate}/artifacts/{name}")
-    assert code == status, body
-    assert "must never be served" not in body and json.loads(body)["message"]
+    for name, status in REFUSED_NAMES.items():
+        # Sent as raw ASGI requests: HTTP clients would normalise the '..' segments away before sending.
+        code, body = raw_get(client.app, f"/api/candidates/{candidate}/artifacts/{name}")
+        assert code == status, (name, body)
+        assert "must never be served" not in body and json.loads(body)["message"], name
     assert client.get(f"/api/candidates/{candidate}/artifacts/result.json").status_code == 200
 
 

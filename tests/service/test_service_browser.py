@@ -10,6 +10,7 @@ This is the suite's one end-to-end run with real JAX training (~2-4 minutes on 2
 from __future__ import annotations
 
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -81,6 +82,11 @@ def test_dashboard_submits_a_run_watches_it_train_and_opens_the_candidate(tmp_pa
             page.wait_for_function("document.querySelectorAll('img.thumb').length > 0 && "
                                    "[...document.querySelectorAll('img.thumb')].every(i => i.naturalWidth > 0)")
             assert float(row.locator("td").nth(4).inner_text()) == float(best)
+            page.click("#candidates-table th[data-key='round']")  # sortable: a click sorts by that column
+            header = page.locator("#candidates-table th[data-key='round']")
+            expect(header).to_have_class(re.compile(r"\bsorted$"))  # descending first
+            page.click("#candidates-table th[data-key='round']")
+            expect(header).to_have_class(re.compile(r"\bsorted asc$"))
             _screenshot(page, tmp_path, "run")
 
             row.click()

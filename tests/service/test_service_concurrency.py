@@ -8,10 +8,10 @@ from service_fakes import FormulaTrainer
 from service_helpers import run_spec, wait_for, wait_state
 
 
-def test_two_runs_advance_concurrently_and_stay_separate(make_service, client_for, database_url):
+def test_two_runs_advance_concurrently_and_stay_separate(make_service, client_for):
     gate = threading.Event()
     trainer = FormulaTrainer(gate=gate)
-    service, app = make_service(database_url=database_url, trainer=trainer, max_active_runs=2)
+    service, app = make_service(trainer=trainer, max_active_runs=2)
     client = client_for(app)
     a = client.post("/api/runs", json=run_spec(task="swimmer", seed=1)).json()["id"]
     b = client.post("/api/runs", json=run_spec(task="hopper", seed=2, designs=3)).json()["id"]

@@ -49,7 +49,7 @@ def test_sigkill_mid_round_then_restart_finishes_the_run_without_repeating_work(
             progress = server.get(f"/api/runs/{run_id}")["progress"]
             return progress["round"] == 2 and progress["phase"] == "reward"
         wait_for(round2_rewards, timeout=120, interval=0.1, what="round 2's reward phase")
-        time.sleep(3)
+        time.sleep(1.0)  # offline answers are cached within milliseconds; a dry run's child needs seconds
         server.kill()
         server.start()
 

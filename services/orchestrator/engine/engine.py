@@ -45,6 +45,15 @@ from shared.tasks import get_task
 
 Progress = Callable[[str, dict], None]
 
+
+class RunCancelled(Exception):
+    """Raised between steps when the engine's `should_stop` hook says so; every finished step is stored."""
+
+    def __init__(self, run_id: str, where: str):
+        super().__init__(f"run {run_id!r} stopped before {where}")
+        self.run_id = run_id
+        self.where = where
+
 # Methods built on the thesis–antithesis–synthesis round, and how each differs.
 _D2C_FAMILY = {Method.D2C, Method.NO_JUDGES, Method.THESIS_ONLY, Method.ZERO_SHOT}
 
@@ -85,13 +94,20 @@ class _RunState:
 
 class Engine:
     def __init__(self, llm: LLMPort, trainer: TrainerPort, reward_checks: RewardCheckPort | None, store: StepStore,
-                 artifact_root: str | Path, progress: Progress | None = None):
+                 artifact_root: str | Path, progress: Progress | None = None,
+                 should_stop: Callable[[], bool] | None = None):
         self.llm = llm
         self.trainer = trainer
         self.reward_checks = reward_checks
         self.store = store
         self.artifact_root = Path(artifact_root)
         self.progress = progress or (lambda event, data: None)
+        self.should_stop = should_stop
+
+    def _check_stop(self, run_id: str, where: str) -> None:
+        """The cancellation hook: checked between steps, never inside one."""
+        if self.should_stop is not None and self.should_stop():
+            raise RunCancelled(run_id, where)
 
     # ---- entry point -------------------------------------------------------------------------
     def run(self, spec: RunSpec, run_id: str) -> RunOutcome:
@@ -108,9 +124,11 @@ class Engine:
             self._default_round(state)
         elif spec.method in _D2C_FAMILY:
             for k in range(1, spec.rounds + 1):
+                self._check_stop(run_id, f"round {k}")
                 self._debate_round(state, factory, k)
         elif spec.method is Method.SINGLE_AGENT:
             for k in range(1, spec.rounds + 1):
+                self._check_stop(run_id, f"round {k}")
                 self._single_agent_round(state, factory, k)
         else:
             from services.orchestrator.engine import baselines
@@ -162,6 +180,7 @@ class Engine:
             else:
                 todo.append((key, request))
         if todo:
+            self._check_stop(run_id, todo[0][0])
             results = self.llm.complete_many([r for _, r in todo])
             for (key, request), result in zip(todo, results, strict=True):
                 record = decoder_for(key)(request, result)
@@ -234,6 +253,7 @@ class Engine:
                                     artifact_dir=str(self.artifact_root / _safe(state.run_id) / c.candidate_id)))
         by_id = {c.candidate_id: c for c in candidates}
         if jobs:
+            self._check_stop(state.run_id, f"r{k}/train")
             self.progress("training", {"round": k, "candidates": len(jobs)})
             for outcome in self.trainer.train(jobs):
                 record = self._with_outcome(by_id[outcome.candidate_id], outcome)
@@ -241,6 +261,8 @@ class Engine:
                 done[record.candidate_id] = record
                 self.progress("candidate", {"round": k, "candidate_id": record.candidate_id, "s": record.s,
                                             "state": record.state.value})
+                if len(done) < len(candidates):
+                    self._check_stop(state.run_id, f"r{k}/train (after {record.candidate_id})")
         missing = [c.candidate_id for c in candidates if c.candidate_id not in done]
         for cid in missing:  # a pool that lost a job must say so; never drop a candidate silently
             record = by_id[cid].model_copy(update={"state": CandidateState.FAILED,

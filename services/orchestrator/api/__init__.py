@@ -1,0 +1,1 @@
+"""The orchestrator's HTTP API (FastAPI) and the dashboard it serves (docs/api.md)."""

@@ -1,0 +1,301 @@
+"""The API's request and response models (the OpenAPI schema is generated from these)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from services.orchestrator.engine.spec import Method
+from services.orchestrator.storage.states import CandidateState, RoundPhase, RunState
+from shared.tasks import TASK_NAMES
+
+TaskName = Literal[TASK_NAMES]  # type: ignore[valid-type]
+
+
+class FieldError(BaseModel):
+    field: str = Field(description="where the problem is, e.g. 'rounds' or 'query.limit'")
+    value: Any = Field(default=None, description="the value that was refused")
+    rule: str = Field(description="the rule it broke, e.g. 'greater_than_equal'")
+    message: str
+
+
+class ErrorBody(BaseModel):
+    """Every 4xx/5xx answer: one sentence, plus the fields at fault for a validation error."""
+
+    message: str
+    errors: list[FieldError] = Field(default_factory=list)
+
+
+class RunCreate(BaseModel):
+    """A run's specification: the flags of `d2c run` (same names, same defaults)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"task": "swimmer", "method": "d2c", "rounds": 2, "designs": 2, "rewards": 1,
+                      "budget": "smoke", "llm": "offline", "seed": 0}]})
+
+    task: TaskName = Field(description="the robot task")
+    method: Method = Field(default=Method.D2C, description="D2C, an ablation or a baseline")
+    rounds: Annotated[int, Field(ge=1, le=100)] = 5
+    designs: Annotated[int, Field(ge=1, le=64, description="N_m: synthesis designs per round")] = 4
+    rewards: Annotated[int, Field(ge=1, le=64, description="N_r: reward programs per design")] = 4
+    budget: Literal["smoke", "paper"] = Field(default="paper", description="training budget profile")
+    llm: str = Field(default="offline", min_length=1, max_length=200,
+                     pattern=r"^(offline|[A-Za-z0-9_.-]+/\S+|(gpt-|o1|o3|o4|chatgpt-|claude-)\S*)$",
+                     description="a litellm model string '<provider>/<model>' (bare names only where litellm "
+                                 "routes them: gpt-*, o1*, o3*, o4*, claude-*), or 'offline'")
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
+    top_k: Annotated[int, Field(ge=1, le=50, description="archive entries in the digest")] = 5
+    design_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+    reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+
+
+class Progress(BaseModel):
+    round: int | None = Field(description="the round the run is in (None before it starts)")
+    rounds: int
+    phase: str | None = Field(description="thesis, antithesis, synthesis, critique, reward, training, judge, done")
+    candidates_done: int
+    candidates_failed: int
+    candidate_budget: int = Field(description="candidates the method is allowed")
+    fraction: float = Field(ge=0, le=1, description="candidates done / candidate budget")
+
+
+class BestCandidate(BaseModel):
+    candidate_id: str
+    round: int
+    s: float
+    s_3d: float | None
+    params: list[float]
+    url: str
+
+
+class RoundBest(BaseModel):
+    round: int
+    best_s: float | None = Field(description="the round winner's S")
+    best_so_far: float | None = Field(description="the archive's best S after this round")
+    winner_id: str | None
+    phase: RoundPhase
+
+
+class LLMUsage(BaseModel):
+    calls: int = Field(description="answered LLM calls, repairs and cache hits included")
+    cache_hits: int
+    failed_tries: int = Field(description="rate limits, server errors, timeouts, cache misses")
+    tokens_in: int
+    tokens_out: int
+    cost_usd: float
+
+
+class RunSummary(BaseModel):
+    id: str
+    state: RunState
+    task: str
+    method: str
+    rounds: int
+    designs: int
+    rewards: int
+    budget: str
+    llm: str
+    seed: int
+    created_at: datetime
+    updated_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    progress: Progress
+    best_s: float | None
+    best_candidate_id: str | None
+    error: str | None
+    url: str
+
+
+class RunDetail(RunSummary):
+    spec: dict[str, Any] = Field(description="the full run specification")
+    best: BestCandidate | None
+    best_per_round: list[RoundBest]
+    llm_usage: LLMUsage
+    cancel_requested: bool
+    executions: int = Field(description="how many times an executor has started (or resumed) it")
+    version: int = Field(description="bumped on every change; the ETag follows it")
+    links: dict[str, str]
+
+
+class RunPage(BaseModel):
+    items: list[RunSummary]
+    total: int
+    limit: int
+    offset: int
+
+
+class CandidateSummary(BaseModel):
+    id: str
+    run_id: str
+    round: int
+    design_index: int
+    reward_index: int
+    state: CandidateState
+    s: float | None
+    s_3d: float | None
+    params: list[float]
+    reward_summary: str
+    reward_is_stock: bool
+    error: str | None
+    attempts: int
+    metrics: dict[str, float]
+    url: str
+    picture_url: str
+
+
+class Archive(BaseModel):
+    run_id: str
+    task: str
+    parameter_names: list[str]
+    best_candidate_id: str | None
+    candidates: list[CandidateSummary] = Field(description="every candidate, best S first (unscored last)")
+
+
+class DesignEntry(BaseModel):
+    phase: Literal["thesis", "synthesis"]
+    index: int
+    params: list[float] | None
+    valid: bool
+    description: str
+    attempts: int
+    errors: list[str]
+    source: str
+    critique: str | None = Field(description="the control agent's critique of this design")
+    picture_url: str | None
+
+
+class RewardEntry(BaseModel):
+    design_index: int
+    index: int
+    source_code: str | None
+    valid: bool
+    attempts: int
+    first_attempt_ok: bool
+    errors: list[str]
+    model: str
+
+
+class JudgeEntry(BaseModel):
+    persona: str
+    observation: str | None
+    winner_id: str | None
+
+
+class RoundTranscript(BaseModel):
+    run_id: str
+    round: int
+    phase: RoundPhase
+    started_at: datetime
+    finished_at: datetime | None
+    parameter_names: list[str]
+    theses: list[DesignEntry]
+    syntheses: list[DesignEntry]
+    rewards: list[RewardEntry]
+    candidates: list[CandidateSummary]
+    winner_id: str | None
+    best_s: float | None
+    judges: list[JudgeEntry]
+
+
+class DesignIssueOut(BaseModel):
+    param: str
+    value: float | str | None
+    rule: str
+    message: str
+
+
+class DesignValidation(BaseModel):
+    valid: bool
+    issues: list[DesignIssueOut] = Field(description="the design space's verdict on the trained parameters")
+    attempts: int = Field(description="design-agent attempts before this design was accepted")
+    errors: list[str] = Field(description="the validator's complaints about the failed attempts")
+
+
+class RewardValidation(BaseModel):
+    stock: bool = Field(description="the task's stock reward (no check needed)")
+    attempts: int
+    first_attempt_ok: bool
+    errors: list[str] = Field(description="the sandbox's reports on the failed attempts")
+    check: dict[str, Any] | None = Field(description="the reward sandbox's report on the trained program")
+
+
+class ValidationReport(BaseModel):
+    design: DesignValidation
+    reward: RewardValidation
+
+
+class CurvePointOut(BaseModel):
+    steps: int
+    eval_reward: float
+    s: float | None
+    time_s: float
+
+
+class ArtifactInfo(BaseModel):
+    name: str
+    kind: str
+    size_bytes: int
+    url: str
+
+
+class CandidateDetail(CandidateSummary):
+    task: str
+    parameter_names: list[str]
+    design: dict[str, float]
+    xml: str
+    reward_code: str
+    rationale: str
+    critique: str
+    validation: ValidationReport
+    curve: list[CurvePointOut]
+    artifacts: list[ArtifactInfo]
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class WorkerOut(BaseModel):
+    id: str
+    kind: str = Field(description="in_process, custom, ray_cpu or ray_gpu")
+    busy: bool
+    run_id: str | None
+    candidate_id: str | None
+    since: datetime | None
+    details: dict[str, Any]
+
+
+class ExecutorOut(BaseModel):
+    id: str
+    running: bool
+    paused: bool
+    active_runs: list[str]
+    max_active_runs: int
+
+
+class Workers(BaseModel):
+    mode: str = Field(description="in_process, custom or ray")
+    workers: list[WorkerOut]
+    executor: ExecutorOut
+
+
+class EventOut(BaseModel):
+    id: int
+    kind: str
+    data: dict[str, Any]
+    created_at: datetime
+
+
+class Events(BaseModel):
+    run_id: str
+    events: list[EventOut]
+    next_after: int = Field(description="pass as `after` to get only newer events")
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: Literal["ok", "unreachable"]
+    executor: Literal["running", "paused", "stopped"]
+    version: str

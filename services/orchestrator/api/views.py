@@ -1,0 +1,257 @@
+"""Reading the database into the API's response models."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from services.orchestrator.api import models as m
+from services.orchestrator.api.artifact_paths import ArtifactMissing, ArtifactPathError, resolve_artifact
+from services.orchestrator.storage.database import Database
+from services.orchestrator.storage.ledger import llm_totals
+from services.orchestrator.storage.reward_checks import RewardCheckStore
+from services.orchestrator.storage.runs import RunNotFound
+from services.orchestrator.storage.tables import (
+    Artifact,
+    Candidate,
+    Critique,
+    Design,
+    JudgeCritique,
+    RewardProgram,
+    Round,
+    Run,
+)
+from shared.tasks import get_task
+
+
+class CandidateNotFound(LookupError):
+    def __init__(self, candidate_id: str):
+        super().__init__(f"no candidate with id {candidate_id!r}")
+
+
+class RoundNotFound(LookupError):
+    def __init__(self, run_id: str, k: int, rounds: list[int]):
+        have = ", ".join(map(str, rounds)) or "none yet"
+        super().__init__(f"run {run_id!r} has no round {k}; its rounds so far: {have}")
+
+
+def run_url(run_id: str) -> str:
+    return f"/api/runs/{run_id}"
+
+
+def candidate_url(candidate_id: str) -> str:
+    return f"/api/candidates/{candidate_id}"
+
+
+def reward_summary(source: str | None) -> str:
+    """The docstring's first line, else the program's length; the stock reward says so."""
+    if source is None:
+        return "the stock reward"
+    doc = source.split('"""')
+    first = doc[1].strip().splitlines()[0] if len(doc) >= 3 and doc[1].strip() else ""
+    return first[:160] or f"{len(source.splitlines())}-line program"
+
+
+def _finite(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
+
+
+def progress(run: Run) -> m.Progress:
+    fraction = min(1.0, run.candidates_done / run.candidate_budget) if run.candidate_budget else 0.0
+    return m.Progress(round=run.current_round, rounds=run.rounds, phase=run.current_phase,
+                      candidates_done=run.candidates_done, candidates_failed=run.candidates_failed,
+                      candidate_budget=run.candidate_budget, fraction=fraction)
+
+
+def run_summary(run: Run) -> m.RunSummary:
+    return m.RunSummary(id=run.id, state=run.state, task=run.task, method=run.method, rounds=run.rounds,
+                        designs=run.designs, rewards=run.rewards, budget=run.budget, llm=run.llm, seed=run.seed,
+                        created_at=run.created_at, updated_at=run.updated_at, started_at=run.started_at,
+                        finished_at=run.finished_at, progress=progress(run), best_s=_finite(run.best_s),
+                        best_candidate_id=run.best_candidate_id, error=run.error, url=run_url(run.id))
+
+
+def _get_run(session: Session, run_id: str) -> Run:
+    run = session.get(Run, run_id)
+    if run is None:
+        raise RunNotFound(run_id)
+    return run
+
+
+def run_detail(db: Database, run_id: str) -> m.RunDetail:
+    with db.read() as session:
+        run = _get_run(session, run_id)
+        rounds = list(session.scalars(sa.select(Round).where(Round.run_id == run_id).order_by(Round.round)))
+        best = session.get(Candidate, run.best_candidate_id) if run.best_candidate_id else None
+    totals = llm_totals(db, run_id)
+    per_round, so_far = [], None
+    for r in rounds:
+        if r.best_s is not None:
+            so_far = r.best_s if so_far is None else max(so_far, r.best_s)
+        per_round.append(m.RoundBest(round=r.round, best_s=_finite(r.best_s), best_so_far=_finite(so_far),
+                                     winner_id=r.winner_id, phase=r.phase))
+    best_out = None
+    if best is not None and best.s is not None:
+        best_out = m.BestCandidate(candidate_id=best.id, round=best.round, s=best.s, s_3d=_finite(best.s_3d),
+                                   params=best.params, url=candidate_url(best.id))
+    summary = run_summary(run)
+    return m.RunDetail(**summary.model_dump(), spec=run.spec, best=best_out, best_per_round=per_round,
+                       llm_usage=m.LLMUsage(calls=totals.calls, cache_hits=totals.cache_hits,
+                                            failed_tries=totals.failed_tries, tokens_in=totals.tokens_in,
+                                            tokens_out=totals.tokens_out, cost_usd=totals.cost_usd),
+                       cancel_requested=run.cancel_requested, executions=run.executions, version=run.version,
+                       links={"self": run_url(run.id), "archive": f"{run_url(run.id)}/archive",
+                              "events": f"{run_url(run.id)}/events", "cancel": f"{run_url(run.id)}/cancel",
+                              "resume": f"{run_url(run.id)}/resume",
+                              **{f"round_{r.round}": f"{run_url(run.id)}/rounds/{r.round}" for r in rounds}})
+
+
+def candidate_summary(c: Candidate) -> m.CandidateSummary:
+    metrics = {k: float(v) for k, v in (c.metrics or {}).items()
+               if isinstance(v, int | float) and math.isfinite(float(v))}
+    return m.CandidateSummary(id=c.id, run_id=c.run_id, round=c.round, design_index=c.design_index,
+                              reward_index=c.reward_index, state=c.state, s=_finite(c.s), s_3d=_finite(c.s_3d),
+                              params=list(c.params), reward_summary=reward_summary(c.reward_source),
+                              reward_is_stock=c.reward_source is None, error=c.error, attempts=c.attempts,
+                              metrics=metrics, url=candidate_url(c.id), picture_url=f"{candidate_url(c.id)}/picture")
+
+
+def _ordered(query):
+    """Best S first, unscored after, then by round and slot."""
+    return query.order_by(Candidate.s.is_(None), Candidate.s.desc(), Candidate.round, Candidate.design_index,
+                          Candidate.reward_index, Candidate.id)
+
+
+def archive(db: Database, run_id: str) -> m.Archive:
+    with db.read() as session:
+        run = _get_run(session, run_id)
+        rows = list(session.scalars(_ordered(sa.select(Candidate).where(Candidate.run_id == run_id))))
+    return m.Archive(run_id=run_id, task=run.task, parameter_names=get_task(run.task).design_space.names,
+                     best_candidate_id=run.best_candidate_id, candidates=[candidate_summary(c) for c in rows])
+
+
+def round_transcript(db: Database, run_id: str, k: int) -> m.RoundTranscript:
+    with db.read() as session:
+        run = _get_run(session, run_id)
+        rnd = session.get(Round, (run_id, k))
+        if rnd is None:
+            have = list(session.scalars(sa.select(Round.round).where(Round.run_id == run_id).order_by(Round.round)))
+            raise RoundNotFound(run_id, k, have)
+        designs = list(session.scalars(sa.select(Design).where(Design.run_id == run_id, Design.round == k)
+                                       .order_by(Design.phase, Design.index)))
+        critiques = {(c.phase, c.index): c.text for c in session.scalars(
+            sa.select(Critique).where(Critique.run_id == run_id, Critique.round == k))}
+        rewards = list(session.scalars(sa.select(RewardProgram).where(RewardProgram.run_id == run_id,
+                                                                      RewardProgram.round == k)
+                                       .order_by(RewardProgram.design_index, RewardProgram.index)))
+        candidates = list(session.scalars(_ordered(sa.select(Candidate).where(Candidate.run_id == run_id,
+                                                                              Candidate.round == k))))
+        judges = list(session.scalars(sa.select(JudgeCritique).where(JudgeCritique.run_id == run_id,
+                                                                     JudgeCritique.round == k)
+                                      .order_by(JudgeCritique.id)))
+
+    def entry(d: Design) -> m.DesignEntry:
+        critique_phase = "antithesis" if d.phase == "thesis" else "critique"
+        return m.DesignEntry(phase=d.phase, index=d.index, params=d.params, valid=d.valid, description=d.description,
+                             attempts=d.attempts, errors=list(d.errors), source=d.source,
+                             critique=critiques.get((critique_phase, d.index)),
+                             picture_url=(f"{run_url(run_id)}/rounds/{k}/designs/{d.phase}/{d.index}/picture"
+                                          if d.valid else None))
+
+    return m.RoundTranscript(
+        run_id=run_id, round=k, phase=rnd.phase, started_at=rnd.started_at, finished_at=rnd.finished_at,
+        parameter_names=get_task(run.task).design_space.names,
+        theses=[entry(d) for d in designs if d.phase == "thesis"],
+        syntheses=[entry(d) for d in designs if d.phase == "synthesis"],
+        rewards=[m.RewardEntry(design_index=r.design_index, index=r.index, source_code=r.source_code,
+                               valid=r.source_code is not None, attempts=r.attempts,
+                               first_attempt_ok=r.first_attempt_ok, errors=list(r.errors), model=r.model)
+                 for r in rewards],
+        candidates=[candidate_summary(c) for c in candidates], winner_id=rnd.winner_id,
+        best_s=_finite(rnd.best_s),
+        judges=[m.JudgeEntry(persona=j.persona, observation=j.observation, winner_id=j.winner_id) for j in judges])
+
+
+def design_params(db: Database, run_id: str, k: int, phase: str, index: int) -> tuple[str, list[float]]:
+    with db.read() as session:
+        run = _get_run(session, run_id)
+        design = session.scalars(sa.select(Design).where(Design.run_id == run_id, Design.round == k,
+                                                         Design.phase == phase, Design.index == index)).first()
+    if design is None or design.params is None:
+        raise LookupError(f"run {run_id!r} round {k} has no valid {phase} design {index}")
+    return run.task, list(design.params)
+
+
+def get_candidate(db: Database, candidate_id: str) -> tuple[Candidate, str]:
+    with db.read() as session:
+        row = session.get(Candidate, candidate_id)
+        if row is None:
+            raise CandidateNotFound(candidate_id)
+        task = session.scalar(sa.select(Run.task).where(Run.id == row.run_id))
+    return row, task
+
+
+def _curve(root: Path, relative_dir: str | None) -> list[m.CurvePointOut]:
+    try:
+        path = resolve_artifact(root, relative_dir, "curve.json")
+        points = json.loads(path.read_text())
+    except (ArtifactMissing, ArtifactPathError, ValueError, OSError):
+        return []
+    out = []
+    for p in points if isinstance(points, list) else []:
+        try:
+            out.append(m.CurvePointOut(steps=int(p["steps"]), eval_reward=float(p["eval_reward"]),
+                                       s=None if p.get("s") is None else float(p["s"]), time_s=float(p["time_s"])))
+        except (KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def artifacts(db: Database, candidate_id: str) -> list[m.ArtifactInfo]:
+    with db.read() as session:
+        files = list(session.scalars(sa.select(Artifact).where(Artifact.candidate_id == candidate_id)
+                                     .order_by(Artifact.name)))
+    return [m.ArtifactInfo(name=a.name, kind=a.kind, size_bytes=a.size_bytes,
+                           url=f"{candidate_url(candidate_id)}/artifacts/{a.name}") for a in files]
+
+
+def candidate_detail(db: Database, candidate_id: str, artifact_root: Path) -> m.CandidateDetail:
+    row, task_name = get_candidate(db, candidate_id)
+    task = get_task(task_name)
+    with db.read() as session:
+        design = session.scalars(sa.select(Design).where(Design.run_id == row.run_id, Design.round == row.round,
+                                                         Design.index == row.design_index)
+                                 .order_by(Design.phase)).first()  # 'synthesis' sorts before 'thesis'
+
+        reward = session.scalars(sa.select(RewardProgram).where(
+            RewardProgram.run_id == row.run_id, RewardProgram.round == row.round,
+            RewardProgram.design_index == row.design_index, RewardProgram.index == row.reward_index)).first()
+    issues = task.design_space.validate(row.params)
+    check = RewardCheckStore(db).latest(task_name, row.reward_sha256) if row.reward_sha256 else None
+    stock = row.reward_source is None
+    validation = m.ValidationReport(
+        design=m.DesignValidation(valid=not issues, issues=[m.DesignIssueOut(**i.model_dump()) for i in issues],
+                                  attempts=design.attempts if design else 1,
+                                  errors=list(design.errors) if design else []),
+        reward=m.RewardValidation(stock=stock, attempts=reward.attempts if reward else (0 if stock else 1),
+                                  first_attempt_ok=reward.first_attempt_ok if reward else stock,
+                                  errors=list(reward.errors) if reward else [],
+                                  check=check.model_dump(mode="json") if check is not None else None))
+    try:
+        xml = task.design_space.to_xml(row.params)
+    except ValueError as exc:
+        xml = f"<!-- this design cannot be built: {exc} -->"
+    summary = candidate_summary(row)
+    return m.CandidateDetail(
+        **summary.model_dump(), task=task_name, parameter_names=task.design_space.names,
+        design=dict(zip(task.design_space.names, row.params, strict=False)), xml=xml,
+        reward_code=row.reward_source if row.reward_source is not None else task.stock_reward_source(),
+        rationale=row.rationale, critique=row.critique, validation=validation,
+        curve=_curve(artifact_root, row.artifact_dir),
+        artifacts=artifacts(db, candidate_id),
+        created_at=row.created_at, started_at=row.started_at, finished_at=row.finished_at)
+

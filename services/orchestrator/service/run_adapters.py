@@ -1,0 +1,116 @@
+"""The engine's ports as one run of the service sees them: each records what the dashboard shows.
+
+- `PhaseTrackingLLM`: the gateway; marks the round and phase a batch of requests belongs to.
+- `RecordingRewardChecks`: the reward sandbox; keeps each full report (the validation report) and
+  reuses a stored verdict for the same program text instead of dry-running it again.
+- `RunTrainer`: the service's trainer; registers candidates (pending), marks them training when a
+  trainer takes them, and hands the trainer the program's passed report so it is not checked twice.
+- `RunProgress`: the engine's progress events.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+from services.llm_gateway import LLMRequest, LLMResult
+from services.orchestrator.engine.ports import TrainingOutcome
+from services.orchestrator.service.trainers import InProcessTrainer, RayPoolTrainer
+from services.orchestrator.storage.candidates import CandidateStore
+from services.orchestrator.storage.reward_checks import RewardCheckStore
+from services.orchestrator.storage.runs import RunStore
+from services.orchestrator.storage.states import RoundPhase
+from services.trainer_worker.job import TrainingJob
+from shared.rewards.report import CheckReport, Kind
+
+# Verdicts that say something about the machine, not the program: never reused.
+_TRANSIENT = {Kind.INTERNAL_ERROR, Kind.TIMEOUT, Kind.MEMORY_LIMIT, Kind.CRASH}
+_PHASES = {p.value for p in RoundPhase}
+
+
+class RunContext:
+    """What the adapters of one run share: its id and the round it is in."""
+
+    def __init__(self, run_id: str):
+        self.run_id = run_id
+        self.round = 1
+
+
+class PhaseTrackingLLM:
+    def __init__(self, gateway, runs: RunStore, context: RunContext):
+        self.gateway = gateway
+        self.runs = runs
+        self.context = context
+
+    def _mark(self, requests: Sequence[LLMRequest]) -> None:
+        if requests and requests[0].phase in _PHASES:
+            self.context.round = requests[0].round
+            self.runs.set_phase(self.context.run_id, requests[0].round, RoundPhase(requests[0].phase))
+
+    def complete(self, request: LLMRequest) -> LLMResult:
+        self._mark([request])
+        return self.gateway.complete(request)
+
+    def complete_many(self, requests: Sequence[LLMRequest]) -> list[LLMResult]:
+        self._mark(requests)
+        return self.gateway.complete_many(requests)
+
+
+class RecordingRewardChecks:
+    def __init__(self, store: RewardCheckStore, dry_run: bool = True):
+        self.store = store
+        self.dry_run = dry_run
+
+    def report(self, task: str, source: str) -> CheckReport:
+        from shared.rewards.check import check_source, source_sha256
+
+        stored = self.store.get(task, source_sha256(source), self.dry_run)
+        if stored is not None and stored.kind not in _TRANSIENT:
+            return stored
+        report = check_source(source, task, dry_run=self.dry_run)
+        self.store.put(report, self.dry_run)
+        return report
+
+    def check(self, task: str, source: str) -> list[str] | None:
+        report = self.report(task, source)
+        return None if report.ok else [report.feedback_text()]
+
+
+class RunTrainer:
+    def __init__(self, backend: InProcessTrainer | RayPoolTrainer, candidates: CandidateStore,
+                 reward_checks: RewardCheckStore, context: RunContext):
+        self.backend = backend
+        self.candidates = candidates
+        self.reward_checks = reward_checks
+        self.context = context
+
+    def _with_report(self, job: TrainingJob) -> TrainingJob:
+        if job.reward_source is None or job.reward_report is not None:
+            return job
+        from shared.rewards.check import source_sha256
+
+        report = self.reward_checks.get(job.task, source_sha256(job.reward_source), True)
+        if report is None or not report.complete:
+            return job  # the trainer checks the program itself
+        return job.model_copy(update={"reward_report": report})
+
+    def train(self, jobs: Sequence[TrainingJob]) -> Iterator[TrainingOutcome]:
+        run_id = self.context.run_id
+        self.candidates.register(run_id, jobs, self.context.round)
+        prepared = [self._with_report(j) for j in jobs]
+        yield from self.backend.train(run_id, prepared,
+                                      lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
+                                                                                                 worker))
+
+
+class RunProgress:
+    def __init__(self, runs: RunStore, context: RunContext):
+        self.runs = runs
+        self.context = context
+
+    def __call__(self, event: str, data: dict) -> None:
+        if event == "round":
+            self.context.round = data["round"]
+            self.runs.set_phase(self.context.run_id, data["round"], RoundPhase(data["phase"]))
+        elif event == "training":
+            self.context.round = data["round"]
+            self.runs.set_phase(self.context.run_id, data["round"], RoundPhase.TRAINING)

@@ -1,0 +1,63 @@
+"""The service's settings: one pydantic-settings object read from D2C_* environment variables.
+
+The LLM provider settings are the gateway's own (`GatewaySettings`, docs/configuration.md); this object
+holds what the HTTP service and its executor need. `api_token` is a SecretStr: never logged, never
+returned (its repr is '**********').
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+
+
+class ServiceSettings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="D2C_", extra="ignore", case_sensitive=False)
+
+    api_token: SecretStr | None = Field(
+        default=None, description="bearer token; when set every endpoint requires it, when unset mutating "
+                                  "endpoints are accepted from loopback clients only")
+    database_url: str | None = Field(default=None, description="sqlite:///PATH or postgresql+psycopg://...; "
+                                                               "default: DATA_DIR/d2c.sqlite")
+    data_dir: Path = Field(default=Path("d2c-data"), description="artifacts, LLM cache, design pictures, "
+                                                                 "default SQLite file")
+    host: str = Field(default="127.0.0.1", description="address to bind")
+    port: int = Field(default=8000, ge=0, le=65535)
+    workers: int = Field(default=0, ge=0, le=256, description="0: train in this process; N: a Ray pool of N "
+                                                             "trainer actors")
+    worker_gpus: bool = Field(default=False, description="Ray actors take one GPU each instead of a CPU")
+    max_active_runs: int = Field(default=2, ge=1, le=64, description="runs advanced at the same time")
+    executor_paused: bool = Field(default=False, description="accept runs but start none (maintenance)")
+    reward_dry_run: bool = Field(default=True, description="reward checks include the sandboxed dry run")
+    trainer_factory: str | None = Field(default=None, description="'module:callable' returning a TrainerPort, "
+                                                                  "instead of the built-in trainers (tests, "
+                                                                  "custom clusters)")
+    lease_s: float = Field(default=30.0, gt=0, description="a run whose executor's heartbeat is older is "
+                                                           "taken over by another executor")
+    poll_interval_s: float = Field(default=1.0, gt=0, le=60)
+    shutdown_grace_s: float = Field(default=10.0, ge=0, description="how long a shutdown waits for runs to "
+                                                                    "reach a step boundary")
+
+    @field_validator("trainer_factory")
+    @classmethod
+    def _factory_path(cls, value: str | None) -> str | None:
+        if value is not None and (value.count(":") != 1 or not all(value.split(":"))):
+            raise ValueError(f"trainer_factory={value!r} must look like 'package.module:callable'")
+        return value
+
+    @property
+    def artifact_root(self) -> Path:
+        return (self.data_dir / "artifacts").resolve()
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'd2c.sqlite').resolve()}"
+
+    @property
+    def token(self) -> str | None:
+        value = self.api_token.get_secret_value() if self.api_token is not None else ""
+        return value or None

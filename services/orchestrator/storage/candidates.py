@@ -1,0 +1,67 @@
+"""Candidates before their result: the trainer adapter registers each job (pending) and marks it
+training when a trainer takes it. The result itself arrives through the step store's projection."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import sqlalchemy as sa
+
+from services.orchestrator.storage.database import Database
+from services.orchestrator.storage.projection import relative_artifact_dir
+from services.orchestrator.storage.runs import add_event, touch
+from services.orchestrator.storage.states import CandidateState, check_candidate_transition
+from services.orchestrator.storage.tables import Candidate, utcnow
+from services.orchestrator.storage.upsert import upsert
+from services.trainer_worker.job import TrainingJob
+
+_SLOT = re.compile(r"-r(\d+)-d(\d+)-w(\d+)$")
+
+
+def candidate_slot(candidate_id: str, fallback_round: int) -> tuple[int, int, int]:
+    """(round, design index, reward index) from the engine's id `<run>-r<k>-d<i>-w<j>` (default: round, 0, 0)."""
+    match = _SLOT.search(candidate_id)
+    if match is None:
+        return fallback_round, 0, 0
+    return int(match.group(1)), int(match.group(2)), int(match.group(3))
+
+
+class CandidateStore:
+    def __init__(self, db: Database, artifact_root: str | Path):
+        self.db = db
+        self.artifact_root = Path(artifact_root)
+
+    def register(self, run_id: str, jobs: Sequence[TrainingJob], round_index: int) -> None:
+        """A row per job, pending, unless the candidate is already known (then it is left as it is)."""
+        now = utcnow()
+        with self.db.write() as session:
+            for job in jobs:
+                k, i, j = candidate_slot(job.candidate_id, round_index)
+                sha = hashlib.sha256(job.reward_source.encode()).hexdigest() if job.reward_source else None
+                upsert(session, Candidate, {
+                    "id": job.candidate_id, "run_id": run_id, "round": k, "design_index": i, "reward_index": j,
+                    "state": CandidateState.PENDING, "params": list(job.params or []), "rationale": "",
+                    "reward_source": job.reward_source, "reward_sha256": sha, "critique": "", "metrics": {},
+                    "attempts": 0, "artifact_dir": relative_artifact_dir(job.artifact_dir, self.artifact_root),
+                    "created_at": now}, keys=("id",), update=())
+            add_event(session, run_id, "training", {"round": round_index, "candidates": [j.candidate_id for j in jobs]})
+            touch(session, run_id)
+
+    def mark_training(self, run_id: str, candidate_id: str, worker: str) -> None:
+        with self.db.write() as session:
+            row = session.get(Candidate, candidate_id)
+            if row is None or row.state is not CandidateState.PENDING:
+                return  # finished already (replayed) or unknown: nothing to mark
+            check_candidate_transition(candidate_id, row.state, CandidateState.TRAINING)
+            row.state = CandidateState.TRAINING
+            row.started_at = utcnow()
+            add_event(session, run_id, "dispatch", {"candidate_id": candidate_id, "worker": worker})
+            touch(session, run_id)
+
+    def states(self, run_id: str) -> dict[str, CandidateState]:
+        with self.db.read() as session:
+            rows = session.execute(sa.select(Candidate.id, Candidate.state).where(Candidate.run_id == run_id)).all()
+        return {r.id: r.state for r in rows}

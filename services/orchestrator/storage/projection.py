@@ -1,0 +1,183 @@
+"""From the engine's stored steps to the normalized tables the API and dashboard read.
+
+`project(session, run_id, key, payload)` runs in the same transaction that stores the step, so the
+tables never disagree with the engine's source of truth. Keys it does not know are kept as steps only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from services.orchestrator.engine.records import (
+    CandidateRecord,
+    DesignProposal,
+    JudgeCritique,
+    RewardProposal,
+)
+from services.orchestrator.engine.records import Critique as CritiqueRecord
+from services.orchestrator.storage.states import CandidateState, RoundPhase
+from services.orchestrator.storage.tables import (
+    Artifact,
+    Candidate,
+    Critique,
+    Design,
+    RewardProgram,
+    Round,
+    Run,
+    utcnow,
+)
+from services.orchestrator.storage.tables import JudgeCritique as JudgeRow
+from services.orchestrator.storage.upsert import upsert
+
+ARTIFACT_KINDS = {"result.json": "result", "policy.msgpack": "policy", "curve.json": "curve",
+                  "rollout.npz": "rollout", "design.xml": "design", "reward.py": "reward", "job.json": "job"}
+
+_ROUND_KEY = re.compile(r"^r(\d+)/")
+_DESIGN = re.compile(r"^r(\d+)/(thesis|synthesis)/(\d+)$")
+_CRITIQUE = re.compile(r"^r(\d+)/(antithesis|critique)/(\d+)$")
+_REWARD = re.compile(r"^r(\d+)/reward/(\d+)/(\d+)$")
+_TRAIN = re.compile(r"^r(\d+)/train/(.+)$")
+_JUDGE = re.compile(r"^r(\d+)/judge/([A-Za-z0-9_-]+)$")
+
+_PHASE_OF_KEY = {"thesis": RoundPhase.THESIS, "antithesis": RoundPhase.ANTITHESIS, "synthesis": RoundPhase.SYNTHESIS,
+                 "critique": RoundPhase.CRITIQUE, "reward": RoundPhase.REWARD, "train": RoundPhase.TRAINING,
+                 "judge": RoundPhase.JUDGE}
+
+
+def relative_artifact_dir(artifact_dir: str | None, artifact_root: Path) -> str | None:
+    """The folder relative to the artifact root, or None when it lies outside (never served then)."""
+    if not artifact_dir:
+        return None
+    root = artifact_root.resolve()
+    try:
+        return Path(artifact_dir).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return None
+
+
+class Projector:
+    def __init__(self, artifact_root: Path):
+        self.artifact_root = Path(artifact_root)
+        self._handlers: list[tuple[re.Pattern, Callable]] = [
+            (_DESIGN, self._design), (_CRITIQUE, self._critique), (_REWARD, self._reward), (_TRAIN, self._train),
+            (_JUDGE, self._judge)]
+
+    def project(self, session: Session, run_id: str, key: str, payload: dict) -> str | None:
+        """Write what `key` means into the tables; returns the kind of record it was (design, critique,
+        reward, train, judge, outcome) or None for a key it does not know."""
+        round_match = _ROUND_KEY.match(key)
+        if round_match:
+            phase = _PHASE_OF_KEY.get(key.split("/")[1], RoundPhase.THESIS)
+            upsert(session, Round, {"run_id": run_id, "round": int(round_match.group(1)), "phase": phase,
+                                    "started_at": utcnow()}, keys=("run_id", "round"), update=())
+        for pattern, handler in self._handlers:
+            match = pattern.match(key)
+            if match:
+                handler(session, run_id, match, payload)
+                return handler.__name__.strip("_")
+        if key == "run/outcome":
+            refresh_run_aggregates(session, run_id)
+            return "outcome"
+        return None
+
+    # ---- one handler per record type -----------------------------------------------------------
+    @staticmethod
+    def _design(session: Session, run_id: str, match: re.Match, payload: dict) -> None:
+        record = DesignProposal.model_validate(payload)
+        upsert(session, Design, {"run_id": run_id, "round": int(match.group(1)), "phase": match.group(2),
+                                 "index": int(match.group(3)), "params": record.params, "valid": record.valid,
+                                 "description": record.description, "attempts": record.attempts,
+                                 "errors": record.errors, "source": record.source},
+               keys=("run_id", "round", "phase", "index"))
+
+    @staticmethod
+    def _critique(session: Session, run_id: str, match: re.Match, payload: dict) -> None:
+        record = CritiqueRecord.model_validate(payload)
+        upsert(session, Critique, {"run_id": run_id, "round": int(match.group(1)), "phase": match.group(2),
+                                   "index": int(match.group(3)), "text": record.text},
+               keys=("run_id", "round", "phase", "index"))
+
+    @staticmethod
+    def _reward(session: Session, run_id: str, match: re.Match, payload: dict) -> None:
+        record = RewardProposal.model_validate(payload)
+        sha = hashlib.sha256(record.source_code.encode()).hexdigest() if record.source_code is not None else None
+        upsert(session, RewardProgram, {"run_id": run_id, "round": int(match.group(1)),
+                                        "design_index": int(match.group(2)), "index": int(match.group(3)),
+                                        "source_code": record.source_code, "sha256": sha,
+                                        "attempts": record.attempts, "first_attempt_ok": record.first_attempt_ok,
+                                        "errors": record.errors, "model": record.model},
+               keys=("run_id", "round", "design_index", "index"))
+
+    def _train(self, session: Session, run_id: str, match: re.Match, payload: dict) -> None:
+        record = CandidateRecord.model_validate(payload)
+        state = CandidateState(record.state.value)  # the engine's pending / succeeded / failed
+        relative = relative_artifact_dir(record.artifact_dir, self.artifact_root)
+        now = utcnow()
+        sha = hashlib.sha256(record.reward_source.encode()).hexdigest() if record.reward_source is not None else None
+        upsert(session, Candidate, {
+            "id": record.candidate_id, "run_id": run_id, "round": record.round, "design_index": record.design_index,
+            "reward_index": record.reward_index, "state": state, "params": record.params,
+            "rationale": record.rationale, "reward_source": record.reward_source, "reward_sha256": sha,
+            "critique": record.critique, "s": record.s, "s_3d": record.s_3d, "metrics": record.metrics,
+            "error": record.error, "attempts": record.attempts, "artifact_dir": relative, "created_at": now,
+            "finished_at": now}, keys=("id",),
+            update=("state", "params", "rationale", "reward_source", "reward_sha256", "critique", "s", "s_3d",
+                    "metrics", "error", "attempts", "artifact_dir", "finished_at"))
+        if relative is not None:
+            self._artifacts(session, run_id, record.candidate_id, relative)
+        refresh_round(session, run_id, record.round)
+        refresh_run_aggregates(session, run_id)
+
+    def _artifacts(self, session: Session, run_id: str, candidate_id: str, relative: str) -> None:
+        folder = self.artifact_root / relative
+        if not folder.is_dir():
+            return
+        for path in sorted(folder.iterdir()):
+            if path.name.startswith(".") or path.is_symlink() or not path.is_file():
+                continue  # temporaries of an atomic write, links (never served), folders
+            upsert(session, Artifact, {"run_id": run_id, "candidate_id": candidate_id, "name": path.name,
+                                       "kind": ARTIFACT_KINDS.get(path.name, "file"),
+                                       "path": f"{relative}/{path.name}", "size_bytes": path.stat().st_size,
+                                       "created_at": utcnow()},
+                   keys=("candidate_id", "name"), update=("kind", "path", "size_bytes"))
+
+    @staticmethod
+    def _judge(session: Session, run_id: str, match: re.Match, payload: dict) -> None:
+        record = JudgeCritique.model_validate(payload)
+        k = int(match.group(1))
+        winner = session.scalar(sa.select(Round.winner_id).where(Round.run_id == run_id, Round.round == k))
+        upsert(session, JudgeRow, {"run_id": run_id, "round": k, "persona": record.persona, "winner_id": winner,
+                                   "observation": record.observation}, keys=("run_id", "round", "persona"))
+
+
+def _ranked(query):
+    """Highest S first; ties broken by candidate id, as the engine's archive breaks them."""
+    return query.where(Candidate.state == CandidateState.SUCCEEDED, Candidate.s.is_not(None)) \
+        .order_by(Candidate.s.desc(), Candidate.id.asc())
+
+
+def refresh_round(session: Session, run_id: str, round_index: int) -> None:
+    best = session.execute(_ranked(sa.select(Candidate.id, Candidate.s).where(Candidate.run_id == run_id,
+                                                                              Candidate.round == round_index))
+                           .limit(1)).first()
+    session.execute(sa.update(Round).where(Round.run_id == run_id, Round.round == round_index)
+                    .values(winner_id=best.id if best else None, best_s=best.s if best else None))
+
+
+def refresh_run_aggregates(session: Session, run_id: str) -> None:
+    finished = [CandidateState.SUCCEEDED, CandidateState.FAILED]
+    done = session.scalar(sa.select(sa.func.count()).where(Candidate.run_id == run_id,
+                                                           Candidate.state.in_(finished))) or 0
+    failed = session.scalar(sa.select(sa.func.count()).where(Candidate.run_id == run_id,
+                                                             Candidate.state == CandidateState.FAILED)) or 0
+    best = session.execute(_ranked(sa.select(Candidate.id, Candidate.s, Candidate.s_3d)
+                                   .where(Candidate.run_id == run_id)).limit(1)).first()
+    session.execute(sa.update(Run).where(Run.id == run_id).values(
+        candidates_done=done, candidates_failed=failed, best_candidate_id=best.id if best else None,
+        best_s=best.s if best else None, best_s_3d=best.s_3d if best else None))
