@@ -24,6 +24,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--db", help="step store: a SQLite file path or sqlite:///PATH (default OUT/d2c.sqlite)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue a stored run")
+    p.add_argument("--trainer", choices=["batched", "local"], default="local",
+                   help="local: one brax training per candidate (default); batched: a round's same-task PPO "
+                        "candidates train in one compiled program")
     p.add_argument("--no-dry-run", action="store_true",
                    help="check reward programs statically only (faster; the trainer still refuses broken code)")
     p.set_defaults(handler=run)
@@ -55,7 +58,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     from services.llm_gateway import Gateway, GatewaySettings, SQLiteLedger
-    from services.orchestrator.adapters import LocalTrainer, SandboxRewardChecks
+    from services.orchestrator.adapters import BatchedTrainer, LocalTrainer, SandboxRewardChecks
     from services.orchestrator.engine.engine import Engine
     from services.orchestrator.engine.step_store import SQLiteStepStore
     from services.orchestrator.run_outputs import archive_table, write_outputs
@@ -87,7 +90,8 @@ def run(args) -> int:
             print(f"[{time.perf_counter() - started:6.0f}s]   {data['candidate_id']}: {s}", file=sys.stderr)
 
     checks = SandboxRewardChecks(dry_run=not args.no_dry_run)
-    engine = Engine(gateway, LocalTrainer(checks=checks), checks, store, out / "candidates", progress=progress)
+    trainer = BatchedTrainer(checks=checks) if args.trainer == "batched" else LocalTrainer(checks=checks)
+    engine = Engine(gateway, trainer, checks, store, out / "candidates", progress=progress)
     print(f"run {run_id}: {spec.method.value} on {spec.task}, {spec.rounds} x {spec.designs} x {spec.rewards}, "
           f"budget {spec.budget}, llm {spec.llm}", file=sys.stderr)
     try:

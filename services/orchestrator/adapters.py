@@ -92,3 +92,34 @@ def with_report(job: TrainingJob, checks: SandboxRewardChecks | None) -> Trainin
         return job
     report = checks.report_for(job.task, job.reward_source)
     return job if report is None or not report.complete else job.model_copy(update={"reward_report": report})
+
+
+class BatchedTrainer:
+    """Trains a round's same-task PPO candidates together in one compiled program
+    (services/trainer_worker/batched); SAC tasks and mixed batches fall back to one by one inside
+    `train_batch`. A batch the batched path cannot take is trained one by one by `LocalTrainer`."""
+
+    def __init__(self, progress: Callable | None = None, checks: SandboxRewardChecks | None = None,
+                 width: int | None = None):
+        self.progress = progress
+        self.checks = checks
+        self.width = width
+        self._one_by_one = LocalTrainer(progress, checks)
+
+    def train(self, jobs: Sequence[TrainingJob]) -> Iterator[TrainingOutcome]:
+        from services.trainer_worker.batched.runner import BatchRejected, train_batch
+
+        jobs = [with_report(job, self.checks) for job in jobs]
+        try:
+            results = train_batch(jobs, self.progress, width=self.width)
+        except BatchRejected as exc:
+            for cid, rejection in exc.rejected.items():
+                yield TrainingOutcome(candidate_id=cid, ok=False, error=f"rejected {rejection.part}: {rejection}")
+            if exc.accepted:
+                yield from self.train(exc.accepted)
+            return
+        except Exception:  # a batch-level failure: train the candidates separately
+            yield from self._one_by_one.train(jobs)
+            return
+        for job, result in zip(jobs, results, strict=True):
+            yield outcome_from_result(result, job.artifact_dir)
