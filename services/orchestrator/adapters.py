@@ -100,18 +100,28 @@ class BatchedTrainer:
     `train_batch`. A batch the batched path cannot take is trained one by one by `LocalTrainer`."""
 
     def __init__(self, progress: Callable | None = None, checks: SandboxRewardChecks | None = None,
-                 width: int | None = None):
+                 width: int | None = 16):
         self.progress = progress
         self.checks = checks
         self.width = width
         self._one_by_one = LocalTrainer(progress, checks)
 
     def train(self, jobs: Sequence[TrainingJob]) -> Iterator[TrainingOutcome]:
-        from services.trainer_worker.batched.runner import BatchRejected, train_batch
+        from services.trainer_worker.batched.runner import BatchRejected, TrainingDiverged, train_batch
 
         jobs = [with_report(job, self.checks) for job in jobs]
+        # A fixed width keeps one executable per task across rounds (docs/batched-training.md).
+        width = max(self.width or len(jobs), len(jobs)) if self.width else None
         try:
-            results = train_batch(jobs, self.progress, width=self.width)
+            results = train_batch(jobs, self.progress, width=width)
+        except TrainingDiverged as exc:  # the others trained fine: keep them
+            for job, result in zip(jobs, exc.results, strict=True):
+                if result is None:
+                    yield TrainingOutcome(candidate_id=job.candidate_id, ok=False,
+                                          error=f"training diverged: {exc.diverged.get(job.candidate_id, 'non-finite')}")
+                else:
+                    yield outcome_from_result(result, job.artifact_dir)
+            return
         except BatchRejected as exc:
             for cid, rejection in exc.rejected.items():
                 yield TrainingOutcome(candidate_id=cid, ok=False, error=f"rejected {rejection.part}: {rejection}")

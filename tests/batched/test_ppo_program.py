@@ -54,10 +54,10 @@ def test_keys_and_initial_networks_are_brax_ppo_trains(ant):
     def ours(seed):
         return program.initial_params(program.network((ant.obs_size,), ant.action_size), program.keys(seed))
 
-    mine = jax.jit(ours)(jax.numpy.int32(seed))
+    mine = ours(jax.numpy.int32(seed))  # eagerly: a few small ops, no compilation worth having
     for got, want in zip(jax.tree_util.tree_leaves((mine.policy, mine.value)),
                          jax.tree_util.tree_leaves((policy, value)), strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
-    other = jax.jit(ours)(jax.numpy.int32(seed + 1))
+    other = ours(jax.numpy.int32(seed + 1))
     assert not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(
         jax.tree_util.tree_leaves(other.policy), jax.tree_util.tree_leaves(mine.policy), strict=True))

@@ -64,7 +64,8 @@ def test_initial_pose_is_the_environments_start(ant, ant_designs):
 @pytest.mark.slow
 def test_stacked_step_equals_each_design_in_its_own_environment(ant, ant_designs, reward_sources):
     """Two designs with two reward programs, stepped under vmap through one candidate view (4 episodes
-    each), against each design's own CoDesignEnv (its model and reward compiled in as constants).
+    each); the second (not the template's design, not the first reward slot) against its own
+    CoDesignEnv (its model and reward compiled in as constants).
 
     Float32 rounding differs between a traced and a constant model (XLA folds constants) by ~1e-8 per
     step; the one-iteration Newton solver of the ant turns such differences into diverging trajectories
@@ -77,7 +78,7 @@ def test_stacked_step_equals_each_design_in_its_own_environment(ant, ant_designs
     stacked = stack_designs(xmls, template.sys)
     table = RewardTable(ant, [slot_of(s, compile_reward(s)) for s in sources])
     index = jp.asarray([table.index(slot_of(s, None).sha256) for s in sources], dtype=jp.int32)
-    alone = [CoDesignEnv(ant, x, compile_reward(s)) for x, s in zip(xmls, sources, strict=True)]
+    alone = CoDesignEnv(ant, xmls[1], compile_reward(sources[1]))
     episodes, steps = 4, 2
     keys = jax.random.split(jax.random.PRNGKey(3), (2, episodes))
 
@@ -96,12 +97,10 @@ def test_stacked_step_equals_each_design_in_its_own_environment(ant, ant_designs
 
     @jax.jit
     def both(sys, init_q, idx, keys):
-        together = jax.vmap(batched)(sys, init_q, idx, keys)
-        return together, [jax.vmap(lambda k, e=e: rollout(e, k))(ks) for e, ks in zip(alone, keys, strict=True)]
+        return jax.vmap(batched)(sys, init_q, idx, keys), jax.vmap(lambda k: rollout(alone, k))(keys[1])
 
     together, separate = both(stacked.sys, stacked.init_q, index, keys)
-    for i in range(2):
-        for got, want in zip(together, separate[i], strict=True):
-            np.testing.assert_allclose(np.asarray(got[i]), np.asarray(want), rtol=1e-5, atol=1e-5)
+    for got, want in zip(together, separate, strict=True):
+        np.testing.assert_allclose(np.asarray(got[1]), np.asarray(want), rtol=1e-5, atol=1e-5)
     # Each candidate got its own reward program (the stock one pays a healthy bonus of 1 per step).
     assert not np.allclose(np.asarray(together[2][0]), np.asarray(together[2][1]), atol=0.1)

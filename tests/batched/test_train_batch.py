@@ -15,6 +15,7 @@ from services.trainer_worker.batched.reward_dispatch import RewardTable, slot_of
 from services.trainer_worker.batched.runner import (
     PROGRAM_NAME,
     BatchRejected,
+    TrainingDiverged,
     batch_inputs,
     cached_programs,
     check_batch,
@@ -112,6 +113,27 @@ def test_new_reward_code_is_a_new_program(first_batch, ant, reward_sources):
     _, lowered = lower_program("ant", prepared[0].hp, other, inputs._replace(
         reward_index=jp.asarray([other.index(slot_of(variant, None).sha256)] * 3, dtype=jp.int32)))
     assert fingerprint(lowered) != compiled.fingerprint
+
+
+def test_a_diverging_candidate_does_not_take_the_batch_down(first_batch, tmp_path, monkeypatch):
+    """Candidates whose training ends non-finite (brax's ppo.train fails them with an AssertionError)
+    get no result.json; the others are written. The divergence is injected into the real outputs."""
+    (compiled,) = [p for p in cached_programs() if p.fingerprint == first_batch["run"].calls[0].fingerprint]
+    real = compiled.executable
+
+    def diverging(inputs):
+        out = real(inputs)
+        return out._replace(policy=jax.tree_util.tree_map(lambda x: x.at[1].set(jp.nan), out.policy))
+
+    monkeypatch.setattr(compiled, "executable", diverging)
+    jobs = [j.model_copy(update={"artifact_dir": str(tmp_path / j.candidate_id)}) for j in first_batch["jobs"]]
+    with pytest.raises(TrainingDiverged) as info:
+        train_batch(jobs)
+    assert list(info.value.diverged) == ["c1"] and "non-finite policy" in info.value.diverged["c1"]
+    assert info.value.results[1] is None and artifacts.read_result(jobs[1].artifact_dir) is None
+    for i in (0, 2):
+        assert info.value.results[i] == artifacts.read_result(jobs[i].artifact_dir)
+        assert info.value.results[i].s == first_batch["run"].results[i].s
 
 
 def test_the_persistent_cache_serves_a_fresh_program_cache(first_batch, tmp_path):

@@ -1,0 +1,38 @@
+"""One candidate's environment inside the traced trainer: the task's CoDesignEnv with traced inputs.
+
+`CoDesignEnv` holds three design- or reward-specific values: `sys` (the compiled model, which Brax's
+`pipeline_init`/`pipeline_step` read), `_init_q` (the design's initial pose) and `_reward_fn`. Inside
+the vmapped trainer each candidate gets a shallow copy of the task's template environment whose
+three values are that candidate's traced slice (the technique of Brax's own
+`DomainRandomizationVmapWrapper`), so physics, observation, metrics and termination are exactly
+CoDesignEnv's, and nothing design- or seed-specific is a compile-time constant.
+
+CoDesignEnv does not offer this as public API; tests/batched/test_stacking.py pins the behaviour
+(the view of each design steps exactly like that design's own CoDesignEnv).
+"""
+
+from __future__ import annotations
+
+import copy
+from functools import cache
+
+import jax
+
+from shared.envs.codesign_env import CoDesignEnv
+from shared.tasks import get_task
+
+
+@cache
+def template_env(task_name: str) -> CoDesignEnv:
+    """The task's default design with its stock reward: the structure every batch of the task shares."""
+    task = get_task(task_name)
+    return CoDesignEnv(task, task.design_space.to_xml(task.design_space.default))
+
+
+def candidate_env(template: CoDesignEnv, sys, init_q: jax.Array, reward_fn) -> CoDesignEnv:
+    """`template` with another (typically traced) model, initial pose and reward function."""
+    env = copy.copy(template)
+    env.sys = sys
+    env._init_q = init_q
+    env._reward_fn = reward_fn
+    return env
