@@ -33,7 +33,8 @@ test-deps: system-deps
 	@$(call apt_install,$(BROWSER_PACKAGES))
 
 demo: install
-	$(VENV)/bin/d2c demo --out demo-out
+	$(VENV)/bin/d2c run --task ant --method d2c --rounds 2 --designs 2 --rewards 2 --budget smoke --llm offline \
+	  --seed 0 --trainer batched --out demo-out
 
 test: install test-deps
 	$(PY) -m pytest -q $(PYTEST_ARGS)

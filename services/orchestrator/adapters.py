@@ -100,7 +100,7 @@ class BatchedTrainer:
     `train_batch`. A batch the batched path cannot take is trained one by one by `LocalTrainer`."""
 
     def __init__(self, progress: Callable | None = None, checks: SandboxRewardChecks | None = None,
-                 width: int | None = 16):
+                 width: int | None = None):
         self.progress = progress
         self.checks = checks
         self.width = width
@@ -110,10 +110,10 @@ class BatchedTrainer:
         from services.trainer_worker.batched.runner import BatchRejected, TrainingDiverged, train_batch
 
         jobs = [with_report(job, self.checks) for job in jobs]
-        # A fixed width keeps one executable per task across rounds (docs/batched-training.md).
-        width = max(self.width or len(jobs), len(jobs)) if self.width else None
+        # `width` None: one program of the round's size. A fixed width (e.g. 16 on a GPU) keeps one
+        # executable per task across rounds even when candidates were dropped (docs/batched-training.md).
         try:
-            results = train_batch(jobs, self.progress, width=width)
+            results = train_batch(jobs, self.progress, width=self.width)
         except TrainingDiverged as exc:  # the others trained fine: keep them
             for job, result in zip(jobs, exc.results, strict=True):
                 if result is None:
