@@ -150,8 +150,8 @@ def test_block_execs_ray_start_in_place(tmp_path):
     assert int((tmp_path / "pid").read_text()) == seen["pid"]
 
 
-def test_worker_is_a_d2c_subcommand_once_registered(monkeypatch, capsys):
-    monkeypatch.setattr(cli.main, "COMMAND_MODULES", (*cli.main.COMMAND_MODULES, "cli.worker"))
+def test_worker_is_a_d2c_subcommand(monkeypatch, capsys):
+    assert "cli.worker" in cli.main.COMMAND_MODULES
     monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "0,1")
     assert cli.main.main(["worker", "--address", "ray-head:6379", "--dry-run"]) == 0
     plan = json.loads(capsys.readouterr().out)
