@@ -147,9 +147,9 @@ class DesignSpace(ABC):
     def build(self, v: tuple[float, ...]) -> etree._Element:
         """The <mujoco> element for a valid vector, before the initial-height rule."""
 
-    @abstractmethod
     def root_body(self, root: etree._Element) -> etree._Element:
-        """The body whose position the initial-height rule shifts."""
+        """The body whose position the initial-height rule shifts: every template's `torso`."""
+        return root.find("worldbody/body[@name='torso']")
 
     def to_xml(self, params: Sequence[object]) -> str:
         """Validated, floor-placed MJCF text with an `init` keyframe holding the initial pose."""

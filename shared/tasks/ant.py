@@ -112,9 +112,6 @@ class AntDesignSpace(DesignSpace):
                 sub(actuator, "motor", ctrllimited="true", ctrlrange="-1.0 1.0", joint=joint, gear="150")
         return root
 
-    def root_body(self, root: etree._Element) -> etree._Element:
-        return root.find("worldbody/body[@name='torso']")
-
 
 def _up_z(quat: jax.Array) -> jax.Array:
     """z-component of the torso's up axis for a (w, x, y, z) quaternion."""

@@ -217,9 +217,6 @@ class HalfCheetahDesignSpace(DesignSpace):
             sub(actuator, "motor", gear=gear, joint=joint, name=joint)
         return root
 
-    def root_body(self, root: etree._Element) -> etree._Element:
-        return root.find("worldbody/body[@name='torso']")
-
 
 class HalfCheetahTask(Task):
     name = "half_cheetah"

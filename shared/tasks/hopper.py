@@ -151,9 +151,6 @@ class HopperDesignSpace(DesignSpace):
             sub(actuator, "motor", ctrlrange="-1.0 1.0", gear="200.0", joint=joint)
         return root
 
-    def root_body(self, root: etree._Element) -> etree._Element:
-        return root.find("worldbody/body[@name='torso']")
-
 
 def add_brax_custom(root: etree._Element, numerics: dict[str, str]) -> None:
     """Brax's custom <numeric> parameters of the stock XML (read by Brax's non-MJX pipelines)."""

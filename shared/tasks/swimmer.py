@@ -97,9 +97,6 @@ class SwimmerDesignSpace(DesignSpace):
             sub(actuator, "motor", ctrllimited="true", ctrlrange="-1 1", gear="150.0", joint=joint)
         return root
 
-    def root_body(self, root: etree._Element) -> etree._Element:
-        return root.find("worldbody/body[@name='torso']")
-
 
 class SwimmerTask(Task):
     name = "swimmer"
