@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from importlib import resources
 from types import SimpleNamespace
 
 import jax
@@ -11,6 +10,8 @@ import jax.numpy as jp
 import mujoco
 import numpy as np
 import pytest
+from model_helpers import capsule_ends, compiled_design, lowest_robot_point, names, posed, stock_model_of
+from model_helpers import with_values as with_default
 
 from shared.design_space import FLOOR_CLEARANCE, InvalidDesign
 from shared.rewards.compile import compile_reward, split_reward
@@ -25,47 +26,15 @@ N_JOINTS = 3
 
 
 def stock_model() -> mujoco.MjModel:
-    return mujoco.MjModel.from_xml_path(str(resources.files("brax") / "envs/assets/hopper.xml"))
+    return stock_model_of(TASK)
 
 
 def compiled(params) -> mujoco.MjModel:
-    return mujoco.MjModel.from_xml_string(SPACE.to_xml(params))
-
-
-def names(model: mujoco.MjModel, kind: str, count: int) -> list[str]:
-    return [getattr(model, kind)(i).name for i in range(count)]
-
-
-def posed(model: mujoco.MjModel, keyframe: bool = True) -> mujoco.MjData:
-    data = mujoco.MjData(model)
-    if keyframe:
-        mujoco.mj_resetDataKeyframe(model, data, model.key("init").id)
-    mujoco.mj_kinematics(model, data)
-    return data
-
-
-def capsule_ends(model: mujoco.MjModel, data: mujoco.MjData, geom: str) -> tuple[np.ndarray, np.ndarray]:
-    g = model.geom(geom).id
-    axis = data.geom_xmat[g].reshape(3, 3)[:, 2] * model.geom_size[g][1]
-    return data.geom_xpos[g] + axis, data.geom_xpos[g] - axis
-
-
-def lowest_robot_point(model: mujoco.MjModel, data: mujoco.MjData) -> float:
-    low = math.inf
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] == 0:
-            continue
-        assert model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE
-        a, b = capsule_ends(model, data, model.geom(g).name)
-        low = min(low, a[2] - model.geom_size[g][0], b[2] - model.geom_size[g][0])
-    return low
+    return compiled_design(TASK, params)
 
 
 def with_values(**changes: object) -> list[object]:
-    v: list[object] = DEFAULT.copy()
-    for name, value in changes.items():
-        v[int(name[1:]) - 1] = value
-    return v
+    return with_default(DEFAULT, **changes)
 
 
 # ---- the default design is the stock Brax hopper ------------------------------------------------
