@@ -10,6 +10,7 @@ Every change to a run or anything under it bumps `runs.version`, which the API t
 from __future__ import annotations
 
 from datetime import UTC, datetime
+from enum import StrEnum
 
 import sqlalchemy as sa
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -286,3 +287,92 @@ class Event(Base):
     kind: Mapped[str] = mapped_column(sa.String(32), nullable=False)
     data: Mapped[dict] = mapped_column(sa.JSON, nullable=False, default=dict)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False, default=utcnow)
+
+
+# ---- experiments (services/orchestrator/experiments): the paper's two-stage protocol ------------------------
+EXPERIMENT_ID_LENGTH = 24
+
+
+class ExperimentState(StrEnum):
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"  # an error or an interruption; rerunning the experiment continues it
+
+
+class TrainingState(StrEnum):
+    PENDING = "pending"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+
+
+class Experiment(Base):
+    """One experiment: its spec, where it is (searches, retrainings, done) and how it ended."""
+
+    __tablename__ = "experiments"
+    __table_args__ = (sa.Index("ix_experiments_created", "created_at"),)
+
+    id: Mapped[str] = mapped_column(sa.String(EXPERIMENT_ID_LENGTH), primary_key=True)
+    name: Mapped[str] = mapped_column(sa.String(200), nullable=False)
+    state: Mapped[ExperimentState] = mapped_column(_enum(ExperimentState, "experiment_state"), nullable=False)
+    stage: Mapped[str] = mapped_column(sa.String(16), nullable=False)  # search, retraining, done
+    spec: Mapped[dict] = mapped_column(sa.JSON, nullable=False)
+    error: Mapped[str | None] = mapped_column(sa.Text)
+    executions: Mapped[int] = mapped_column(sa.Integer, nullable=False, default=1)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False, default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False, default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+def _experiment_fk() -> sa.ForeignKey:
+    return sa.ForeignKey("experiments.id", ondelete="CASCADE")
+
+
+class ExperimentSearch(Base):
+    """(experiment, task, method, search seed) -> the run that searched it (an ordinary run)."""
+
+    __tablename__ = "experiment_searches"
+
+    experiment_id: Mapped[str] = mapped_column(sa.String(EXPERIMENT_ID_LENGTH), _experiment_fk(), primary_key=True)
+    task: Mapped[str] = mapped_column(sa.String(32), primary_key=True)
+    method: Mapped[str] = mapped_column(sa.String(32), primary_key=True)
+    seed: Mapped[int] = mapped_column(sa.BigInteger, primary_key=True)
+    run_id: Mapped[str] = mapped_column(sa.String(RUN_ID_LENGTH), _run_fk(), nullable=False, unique=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False, default=utcnow)
+
+
+class ExperimentTraining(Base):
+    """One retraining of a selected pair: a final-evaluation repeat or a cross-over repeat.
+
+    `slot` names it within the experiment (task/kind/.../repeat). Rows whose jobs are identical
+    (same `job_sha256`: task, design, reward, budget, seed) share one training and its candidate id.
+    """
+
+    __tablename__ = "experiment_trainings"
+    __table_args__ = (sa.UniqueConstraint("experiment_id", "slot", name="uq_experiment_trainings_slot"),
+                      sa.Index("ix_experiment_trainings_job", "experiment_id", "job_sha256"))
+
+    id: Mapped[int] = mapped_column(sa.Integer, primary_key=True, autoincrement=True)
+    experiment_id: Mapped[str] = mapped_column(sa.String(EXPERIMENT_ID_LENGTH), _experiment_fk(), nullable=False)
+    slot: Mapped[str] = mapped_column(sa.String(200), nullable=False)
+    task: Mapped[str] = mapped_column(sa.String(32), nullable=False)
+    kind: Mapped[str] = mapped_column(sa.String(16), nullable=False)  # final, crossover
+    method: Mapped[str | None] = mapped_column(sa.String(32))  # the searched method (final)
+    morphology: Mapped[str] = mapped_column(sa.String(32), nullable=False)  # default, d2c or the method
+    reward: Mapped[str] = mapped_column(sa.String(32), nullable=False)
+    search_seed: Mapped[int] = mapped_column(sa.BigInteger, nullable=False)  # where the pair (its seeds) came from
+    source_candidate_id: Mapped[str | None] = mapped_column(sa.String(CANDIDATE_ID_LENGTH))
+    repeat: Mapped[int] = mapped_column(sa.Integer, nullable=False)
+    seed: Mapped[int] = mapped_column(sa.BigInteger, nullable=False)
+    params: Mapped[list] = mapped_column(sa.JSON, nullable=False)
+    reward_source: Mapped[str | None] = mapped_column(sa.Text)
+    job_sha256: Mapped[str] = mapped_column(sa.String(64), nullable=False)
+    candidate_id: Mapped[str] = mapped_column(sa.String(CANDIDATE_ID_LENGTH), nullable=False)
+    state: Mapped[TrainingState] = mapped_column(_enum(TrainingState, "training_state"), nullable=False)
+    s: Mapped[float | None] = mapped_column(sa.Float)
+    s_3d: Mapped[float | None] = mapped_column(sa.Float)
+    metrics: Mapped[dict] = mapped_column(sa.JSON, nullable=False, default=dict)
+    error: Mapped[str | None] = mapped_column(sa.Text)
+    attempts: Mapped[int] = mapped_column(sa.Integer, nullable=False, default=0)
+    artifact_dir: Mapped[str | None] = mapped_column(sa.String(500))  # relative to the artifact root
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False, default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
