@@ -1,0 +1,356 @@
+"""Load a stored run for a report, from a `d2c run` step store or the service database, running nothing.
+
+The engine's stored steps are its source of truth, so a run is rebuilt by *replaying* the engine
+over them: the engine is given an LLM and a trainer that refuse every call and a store that keeps
+the engine's own writes in memory, so the stored database is never touched. A complete run
+replays to exactly the RunOutcome `d2c run` produced (round winners, RoboMoRe's per-volume
+ranking, BO's batches included). A run that is still going, failed or was cancelled replays up to
+its last complete round; the rounds after that are assembled from their stored steps as they are.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sqlite3
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.llm_gateway.ledger import LedgerEntry
+from services.orchestrator.engine.archive import Archive
+from services.orchestrator.engine.engine import Engine, RunOutcome, candidate_budget
+from services.orchestrator.engine.records import (
+    CandidateRecord,
+    CandidateState,
+    Critique,
+    DesignProposal,
+    JudgeCritique,
+    ReliabilityStats,
+    RewardProposal,
+    RoundRecord,
+)
+from services.orchestrator.engine.spec import RunSpec
+
+
+class ReportDataError(ValueError):
+    """The database or run asked for cannot be read; the message names it and what there is."""
+
+
+class UnknownRun(ReportDataError, LookupError):
+    def __init__(self, run_id: str, where: str, known: Sequence[str]):
+        listed = ", ".join(known) if known else "none"
+        super().__init__(f"no run {run_id!r} in {where}; stored runs: {listed}")
+        self.run_id = run_id
+        self.known = list(known)
+
+
+@dataclass
+class RunData:
+    """A stored run as a report needs it."""
+
+    outcome: RunOutcome
+    state: str  # the service's run state, or 'succeeded' / 'incomplete' for a `d2c run` store
+    complete: bool  # every round of the spec was replayed from stored steps
+    ledger: list[LedgerEntry]
+    source: str  # where it was read from (a path, or the database URL without its password)
+    artifact_roots: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def run_id(self) -> str:
+        return self.outcome.run_id
+
+    @property
+    def spec(self) -> RunSpec:
+        return self.outcome.spec
+
+    def artifact_dir(self, candidate: CandidateRecord) -> Path | None:
+        """The candidate's artifact folder if it is on this machine: as recorded, else under a known root."""
+        tries = []
+        if candidate.artifact_dir:
+            recorded = Path(candidate.artifact_dir)
+            tries.append(recorded)
+            tries += [root / recorded for root in self.artifact_roots if not recorded.is_absolute()]
+        safe_run = re.sub(r"[^A-Za-z0-9._-]", "-", self.run_id)  # the engine's folder naming
+        tries += [root / safe_run / candidate.candidate_id for root in self.artifact_roots]
+        return next((p for p in tries if p.is_dir()), None)
+
+
+# ---- replay ------------------------------------------------------------------------------------
+class _NotStored(Exception):
+    """The replay reached a step the store does not hold (the run did not get that far)."""
+
+
+class _RefusingLLM:
+    def complete(self, request):
+        raise _NotStored(f"LLM step r{request.round}/{request.phase}")
+
+    def complete_many(self, requests):
+        first = requests[0]
+        raise _NotStored(f"LLM step r{first.round}/{first.phase}")
+
+
+class _RefusingTrainer:
+    def train(self, jobs):
+        raise _NotStored(f"training of {jobs[0].candidate_id}")
+
+
+class _ReplayStore:
+    """The run's steps in memory; the engine's writes stay here (the source is never modified)."""
+
+    def __init__(self, steps: dict[str, dict], spec_override: dict | None = None):
+        self._steps = dict(steps)
+        if spec_override is not None:
+            self._steps["run/spec"] = spec_override
+
+    def get(self, run_id: str, key: str) -> dict | None:
+        return self._steps.get(key)
+
+    def put(self, run_id: str, key: str, payload: dict) -> None:
+        self._steps[key] = payload
+
+    def keys(self, run_id: str) -> Iterable[str]:
+        return sorted(self._steps)
+
+
+def read_steps(store, run_id: str) -> dict[str, dict]:
+    """Every stored step of a run, through the StepStore interface (both stores implement it)."""
+    return {key: payload for key in store.keys(run_id) if (payload := store.get(run_id, key)) is not None}
+
+
+def _replay(steps: dict[str, dict], run_id: str, spec: RunSpec) -> RunOutcome:
+    override = spec.model_dump(mode="json")
+    engine = Engine(_RefusingLLM(), _RefusingTrainer(), None, _ReplayStore(steps, override), Path("/nonexistent"))
+    return engine.run(spec, run_id)
+
+
+_ROUND = re.compile(r"^r(\d+)/")
+_DESIGN = re.compile(r"^r\d+/(thesis|synthesis)/(\d+)$")
+_CRITIQUE = re.compile(r"^r\d+/antithesis/(\d+)$")
+_REWARD = re.compile(r"^r\d+/reward/(\d+)/(\d+)$")
+_TRAIN = re.compile(r"^r\d+/train/(.+)$")
+_JUDGE = re.compile(r"^r\d+/judge/(.+)$")
+
+
+def _stored_round(steps: dict[str, dict], k: int) -> RoundRecord:
+    """Round k as its stored steps have it (for rounds the replay could not finish)."""
+    record = RoundRecord(round=k, notes=["incomplete: the run stopped in this round; shown as far as it is stored"])
+    for key in sorted((key for key in steps if key.startswith(f"r{k}/")), key=_natural):
+        payload = steps[key]
+        if m := _DESIGN.match(key):
+            (record.theses if m.group(1) == "thesis" else record.syntheses).append(
+                DesignProposal.model_validate(payload))
+        elif _CRITIQUE.match(key):
+            record.critiques.append(Critique.model_validate(payload))
+        elif _REWARD.match(key):
+            record.rewards.append(RewardProposal.model_validate(payload))
+        elif _TRAIN.match(key):
+            record.candidates.append(CandidateRecord.model_validate(payload))
+        elif _JUDGE.match(key):
+            record.judges.append(JudgeCritique.model_validate(payload))
+    winner = Archive(record.candidates).round_winner(k)
+    record.winner_id = winner.candidate_id if winner else None
+    return record
+
+
+def _natural(key: str) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", key)]
+
+
+def _count(stats: ReliabilityStats, record: RoundRecord) -> ReliabilityStats:
+    """Add a stored round's proposals and candidates to the reliability counts, as the engine counts them."""
+    s = stats.model_copy()
+    for p in [*record.theses, *record.syntheses]:
+        s.design_proposals += 1
+        s.design_first_attempt_ok += int(p.valid and p.attempts == 1)
+        s.design_discarded += int(not p.valid)
+    for r in record.rewards:
+        s.reward_programs += 1
+        s.reward_first_attempt_ok += int(r.first_attempt_ok)
+        s.reward_repaired += int(r.source_code is not None and not r.first_attempt_ok)
+        s.reward_discarded += int(r.source_code is None)
+    for c in record.candidates:
+        s.candidates += 1
+        s.candidates_failed += int(c.state is CandidateState.FAILED)
+    return s
+
+
+def rebuild_outcome(steps: dict[str, dict], run_id: str, spec: RunSpec | None = None) -> tuple[RunOutcome, bool]:
+    """(the run's outcome, whether every round replayed) from its stored steps alone."""
+    if "run/spec" in steps:
+        spec = RunSpec.model_validate(steps["run/spec"])
+    if spec is None:
+        raise ReportDataError(f"run {run_id!r} has no stored specification (key run/spec)")
+    try:
+        return _replay(steps, run_id, spec), True
+    except _NotStored:
+        pass
+    stored_rounds = sorted({int(m.group(1)) for key in steps if (m := _ROUND.match(key))})
+    prefix: RunOutcome | None = None
+    for n in range(min(spec.rounds - 1, max(stored_rounds, default=0)), 0, -1):
+        try:
+            prefix = _replay(steps, run_id, spec.model_copy(update={"rounds": n}))
+            break
+        except _NotStored:
+            continue
+    rounds = list(prefix.rounds) if prefix else []
+    stats = prefix.reliability if prefix else ReliabilityStats()
+    for k in (k for k in stored_rounds if k > len(rounds)):
+        record = _stored_round(steps, k)
+        rounds.append(record)
+        stats = _count(stats, record)
+    archive = Archive([c for r in rounds for c in r.candidates])
+    outcome = RunOutcome(run_id=run_id, spec=spec, rounds=rounds, archive=archive.entries, best=archive.best(),
+                         best_per_round=archive.best_per_round(), reliability=stats,
+                         candidate_budget=candidate_budget(spec))
+    return outcome, False
+
+
+# ---- the two stores ----------------------------------------------------------------------------
+def _sqlite_tables(path: Path) -> set[str]:
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as conn:
+            return {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    except sqlite3.DatabaseError as exc:
+        raise ReportDataError(f"{path} is not an SQLite database: {exc}") from None
+
+
+class StepStoreSource:
+    """The SQLite step store `d2c run` writes (OUT/d2c.sqlite), with the ledger beside it."""
+
+    def __init__(self, path: Path, ledger_path: Path | None = None):
+        from services.orchestrator.engine.step_store import SQLiteStepStore
+
+        self.path = path
+        self.store = SQLiteStepStore(path)
+        self.ledger_path = ledger_path or path.parent / "llm_ledger.sqlite"
+        self.description = str(path)
+
+    def run_ids(self) -> list[str]:
+        return self.store.runs()
+
+    def state(self, run_id: str, steps: dict[str, dict]) -> str:
+        return "succeeded" if "run/outcome" in steps else "incomplete"
+
+    def spec(self, run_id: str) -> RunSpec | None:
+        return None
+
+    def ledger(self, run_id: str) -> list[LedgerEntry]:
+        if not self.ledger_path.is_file():
+            return []
+        from services.llm_gateway.ledger import SQLiteLedger
+
+        ledger = SQLiteLedger(self.ledger_path)
+        try:
+            return ledger.entries(run_id)
+        finally:
+            ledger.close()
+
+    def artifact_roots(self) -> list[Path]:
+        return [self.path.parent / "candidates", self.path.parent]
+
+    def close(self) -> None:
+        self.store.close()
+
+
+class ServiceSource:
+    """The service database (`d2c serve`): steps in `engine_steps`, the ledger in `llm_calls`."""
+
+    def __init__(self, db, artifact_root: Path | None = None):
+        from services.orchestrator.storage.step_store import DatabaseStepStore
+
+        self.db = db
+        root = artifact_root
+        if root is None and db.is_sqlite and db.url.database:
+            root = Path(db.url.database).expanduser().resolve().parent / "artifacts"  # the service's default layout
+        self._roots = [root] if root is not None else []
+        self.store = DatabaseStepStore(db, root or Path("/nonexistent"))
+        self.description = db.safe_url
+
+    def run_ids(self) -> list[str]:
+        import sqlalchemy as sa
+
+        from services.orchestrator.storage.tables import Run
+
+        with self.db.read() as session:
+            return list(session.scalars(sa.select(Run.id).order_by(Run.id)))
+
+    def _row(self, run_id: str):
+        from services.orchestrator.storage.tables import Run
+
+        with self.db.read() as session:
+            return session.get(Run, run_id)
+
+    def state(self, run_id: str, steps: dict[str, dict]) -> str:
+        row = self._row(run_id)
+        return row.state.value if row is not None else "unknown"
+
+    def spec(self, run_id: str) -> RunSpec | None:
+        row = self._row(run_id)
+        return RunSpec.model_validate(row.spec) if row is not None else None
+
+    def ledger(self, run_id: str) -> list[LedgerEntry]:
+        from services.orchestrator.storage.ledger import DatabaseLedger
+
+        return DatabaseLedger(self.db).entries(run_id)
+
+    def artifact_roots(self) -> list[Path]:
+        return list(self._roots)
+
+    def close(self) -> None:
+        self.db.dispose()
+
+
+def open_source(db: str | Path, artifact_root: Path | None = None) -> StepStoreSource | ServiceSource:
+    """A `d2c run` step store (SQLite file) or the service database (SQLite file or PostgreSQL URL)."""
+    from services.orchestrator.storage.database import Database, DatabaseURLError
+
+    text = str(db)
+    if "://" in text and not text.startswith("sqlite:"):
+        try:
+            return ServiceSource(Database(text), artifact_root)
+        except DatabaseURLError as exc:
+            raise ReportDataError(str(exc)) from None
+    path = Path(text[len("sqlite:///"):] if text.startswith("sqlite:///") else text).expanduser()
+    if not path.is_file():
+        raise ReportDataError(f"database {text!r}: no such file (give the d2c.sqlite of a `d2c run` output folder, "
+                              "the service's database file, or a postgresql+psycopg:// URL)")
+    tables = _sqlite_tables(path)
+    if "runs" in tables and "engine_steps" in tables:
+        return ServiceSource(Database(f"sqlite:///{path.resolve()}"), artifact_root)
+    if "engine_steps" in tables:
+        return StepStoreSource(path)
+    raise ReportDataError(f"database {text!r} holds neither a step store (table engine_steps) nor the service's "
+                          f"tables; its tables: {', '.join(sorted(tables)) or 'none'}")
+
+
+def load_run(source: StepStoreSource | ServiceSource, run_id: str) -> RunData:
+    """The run `run_id` rebuilt from `source`; UnknownRun lists the stored run ids when it is not there."""
+    known = source.run_ids()
+    if run_id not in known:
+        raise UnknownRun(run_id, source.description, known)
+    steps = read_steps(source.store, run_id)
+    outcome, complete = rebuild_outcome(steps, run_id, source.spec(run_id))
+    notes = []
+    if not complete:
+        done = sum(1 for r in outcome.rounds if not any(n.startswith("incomplete") for n in r.notes))
+        notes.append(f"the run is not complete: {done} of {outcome.spec.rounds} rounds replayed from stored steps")
+    return RunData(outcome=outcome, state=source.state(run_id, steps), complete=complete,
+                   ledger=source.ledger(run_id), source=source.description, artifact_roots=source.artifact_roots(),
+                   notes=notes)
+
+
+def load_run_from(db: str | Path, run_id: str) -> RunData:
+    source = open_source(db)
+    try:
+        return load_run(source, run_id)
+    finally:
+        source.close()
+
+
+def read_json(path: Path) -> object | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
