@@ -215,7 +215,7 @@ def _search_results(session, spec: ExperimentSpec, experiment_id: str) -> list[S
     return out
 
 
-def _retrainings(session, experiment_id: str) -> tuple[list[Retraining], list[Retraining]]:
+def _retrainings(session, spec: ExperimentSpec, experiment_id: str) -> tuple[list[Retraining], list[Retraining]]:
     rows = list(session.scalars(sa.select(ExperimentTraining).where(ExperimentTraining.experiment_id == experiment_id)
                                 .order_by(ExperimentTraining.id)))
     groups: dict[tuple, list[ExperimentTraining]] = defaultdict(list)
@@ -234,8 +234,10 @@ def _retrainings(session, experiment_id: str) -> tuple[list[Retraining], list[Re
             candidate_ids=[r.candidate_id for r in members], states=[r.state.value for r in members],
             errors=[r.error for r in members])
         (final if kind == "final" else crossover).append(item)
-    final.sort(key=lambda r: (r.task, r.method or "", r.search_seed))
-    crossover.sort(key=lambda r: (r.task, r.morphology != D2C, r.reward != D2C))
+    task_order = {t: i for i, t in enumerate(spec.tasks)}
+    method_order = {m.value: i for i, m in enumerate(spec.methods)}
+    final.sort(key=lambda r: (task_order.get(r.task, 0), method_order.get(r.method or "", 0), r.search_seed))
+    crossover.sort(key=lambda r: (task_order.get(r.task, 0), r.morphology != D2C, r.reward != D2C))
     default_final = {(r.task, r.search_seed): r.mean for r in final if r.method == DEFAULT}
     default_cross = {r.task: r.mean for r in crossover if (r.morphology, r.reward) == (DEFAULT, DEFAULT)}
     for r in final:
@@ -258,7 +260,7 @@ def load_experiment(db: Database, experiment_id: str) -> ExperimentResults:
             raise ExperimentNotFound(experiment_id, known)
         spec = ExperimentSpec.model_validate(row.spec)
         searches = _search_results(session, spec, experiment_id)
-        final, crossover = _retrainings(session, experiment_id)
+        final, crossover = _retrainings(session, spec, experiment_id)
         return ExperimentResults(experiment_id=experiment_id, spec=spec, searches=searches, final=final,
                                  crossover=crossover, name=row.name, state=row.state.value, stage=row.stage,
                                  error=row.error, created_at=row.created_at, finished_at=row.finished_at)
