@@ -185,3 +185,24 @@ def test_mean_over_tasks_aligns_labels():
     assert only.tolist() == [[0.5]]
     with pytest.raises(ValueError, match="does not match"):
         mean_over_tasks([(["x", "y"], np.array([[1.0]]))])
+
+
+def test_components_dict_and_recursion_are_read():
+    via_dict = '''
+def compute_reward(obs, action, prev_action, dt, metrics):
+    comps = {}
+    comps["fwd"] = jp.tanh(metrics["x_velocity"])
+    comps["ctrl"] = -0.1 * jp.sum(action ** 2)
+    return sum(comps.values()), comps
+'''
+    assert feature_vector(via_dict) == {"signal:forward": 1.0, "signal:control_cost": 1.0, "motif:tanh": 1.0,
+                                        "motif:square": 1.0, "motif:bonus": 1.0, "motif:penalty": 1.0}
+    # The checker rejects recursion; the features must still terminate (the recursive call is not inlined).
+    recursive = '''
+def h(x):
+    return h(x) + jp.tanh(x)
+
+def compute_reward(obs, action, prev_action, dt, metrics):
+    return h(metrics["x_velocity"])
+'''
+    assert feature_vector(recursive) == {"signal:forward": 2.0, "motif:tanh": 1.0, "motif:bonus": 2.0}

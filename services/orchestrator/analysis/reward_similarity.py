@@ -149,7 +149,7 @@ class _Evaluator:
         self.functions = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
         self.obs_fields = obs_fields
         self.globals: dict[str, _Val] = {}
-        self.depth = 0
+        self.stack: list[str] = []  # functions being inlined, innermost last
         for node in tree.body:  # top-level constants (W_FORWARD = 2.0) and aliases
             if isinstance(node, ast.Assign | ast.AnnAssign) and node.value is not None:
                 self._assign(node.targets if isinstance(node, ast.Assign) else [node.target], node.value,
@@ -157,7 +157,8 @@ class _Evaluator:
 
     # ---- functions ---------------------------------------------------------------------------
     def call_function(self, fdef: ast.FunctionDef, args: Sequence[_Val], keywords: Mapping[str, _Val]) -> _Val:
-        if self.depth >= _MAX_INLINE_DEPTH:  # recursion: stop inlining, keep what the arguments carry
+        if fdef.name in self.stack or len(self.stack) >= _MAX_INLINE_DEPTH:
+            # Recursion (the checker rejects it; read it anyway): stop inlining, keep what the arguments carry.
             return _single(_sum_features([*args, *keywords.values()]))
         env = dict(self.globals)
         params = [a.arg for a in [*fdef.args.posonlyargs, *fdef.args.args]]
@@ -171,12 +172,12 @@ class _Evaluator:
                 env[name] = self.expr(defaults[i - (len(params) - len(defaults))], env)
             else:
                 env[name] = _Val()
-        self.depth += 1
+        self.stack.append(fdef.name)
         try:
             returns: list[_Val] = []
             self.block(fdef.body, env, returns)
         finally:
-            self.depth -= 1
+            self.stack.pop()
         return _join(returns)
 
     # ---- statements --------------------------------------------------------------------------
