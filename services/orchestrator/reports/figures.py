@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 
 DPI = 100
 SIZES_IN: dict[str, tuple[float, float]] = {
-    "wide": (9.0, 4.5), "square": (6.0, 5.0), "panel_row": (12.0, 4.0), "gallery_cell": (3.0, 2.6),
+    "wide": (9.0, 4.5), "square": (6.0, 5.0), "panel_row": (12.0, 4.0), "gallery_cell": (3.0, 2.8),
 }
 # Colour per method, fixed so a method looks the same in every figure of every report.
 METHOD_COLOURS = {
@@ -220,8 +220,8 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
 
 
 @_styled
-def gallery_figure(images: Sequence[tuple[np.ndarray, str]], columns: int = 4, title: str = "") -> bytes:
-    """Rendered designs in a grid, each with its caption (e.g. 'round 2 · S = 1234')."""
+def gallery_figure(images: Sequence[tuple[np.ndarray | None, str]], columns: int = 4, title: str = "") -> bytes:
+    """Rendered designs in a grid, each with its caption (e.g. 'round 2 · S = 1234'); None leaves a cell blank."""
     if not images:
         raise ValueError("gallery_figure needs at least one image")
     columns = max(1, min(columns, len(images)))
@@ -231,7 +231,8 @@ def gallery_figure(images: Sequence[tuple[np.ndarray, str]], columns: int = 4, t
         ax.set_axis_off()
         if i < len(images):
             image, caption = images[i]
-            ax.imshow(image)
+            if image is not None:
+                ax.imshow(image)
             ax.set_title(caption, fontsize=9)
     if title:
         fig.suptitle(title)
@@ -372,28 +373,38 @@ def normalised_rounds_figure(panels: Sequence[tuple[str, Mapping[str, Band]]],
 
 
 @_styled
-def similarity_figure(panels: Sequence[tuple[str, Sequence[str], np.ndarray]]) -> bytes:
-    """Heatmaps of reward-code cosine similarity (methods × methods), one panel per task and the mean."""
+def similarity_figure(panels: Sequence[tuple[str, Sequence[str], np.ndarray]], columns: int = 3) -> bytes:
+    """Heatmaps of reward-code cosine similarity (methods × methods), one panel per task or the mean.
+
+    Cells without a value (NaN: no task had both methods) are left blank.
+    """
     if not panels:
         raise ValueError("similarity_figure needs at least one panel")
     for title, labels, matrix in panels:
         if np.asarray(matrix).shape != (len(labels), len(labels)):
             raise ValueError(f"panel {title!r}: matrix shape {np.asarray(matrix).shape} does not match "
                              f"{len(labels)} labels")
-    fig, axes = _figure("square", columns=len(panels), ncols=len(panels), squeeze=False, layout="constrained")
+    columns = max(1, min(columns, len(panels)))
+    rows = math.ceil(len(panels) / columns)
+    fig, axes = _figure("square", rows=rows, columns=columns, nrows=rows, ncols=columns, squeeze=False,
+                        layout="constrained")
     image = None
-    for ax, (title, labels, matrix) in zip(axes[0], panels, strict=True):
+    for i, ax in enumerate(axes.flat):
+        if i >= len(panels):
+            ax.set_axis_off()
+            continue
+        title, labels, matrix = panels[i]
         m = np.asarray(matrix, dtype=float)
-        image = ax.imshow(m, vmin=0.0, vmax=1.0, cmap="viridis")
+        image = ax.imshow(np.ma.masked_invalid(m), vmin=0.0, vmax=1.0, cmap="viridis")
         names = [method_label(label) for label in labels]
         ax.set_xticks(range(len(labels)), names, rotation=45, ha="right")
         ax.set_yticks(range(len(labels)), names)
         ax.grid(False)
-        for i in range(len(labels)):
-            for j in range(len(labels)):
-                if math.isfinite(m[i, j]):
-                    ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=8,
-                            color="white" if m[i, j] < 0.6 else "black")
+        for r in range(len(labels)):
+            for c in range(len(labels)):
+                if math.isfinite(m[r, c]):
+                    ax.text(c, r, f"{m[r, c]:.2f}", ha="center", va="center", fontsize=8,
+                            color="white" if m[r, c] < 0.6 else "black")
         ax.set_title(title)
-    fig.colorbar(image, ax=list(axes[0]), shrink=0.8, label="cosine similarity")
+    fig.colorbar(image, ax=list(axes.flat), shrink=0.8, label="cosine similarity")
     return _png(fig)

@@ -341,6 +341,23 @@ def load_run(source: StepStoreSource | ServiceSource, run_id: str) -> RunData:
                    notes=notes)
 
 
+def stored_rounds(source: StepStoreSource | ServiceSource, run_id: str) -> list[RoundRecord]:
+    """A run's rounds assembled from their stored steps alone, without replaying the engine.
+
+    Cheaper than `load_run` (for the many searches of an experiment) and enough for counting:
+    proposals, programs, candidates and judges are as stored; `winner_id` is the round's argmax S
+    (RoboMoRe's coarse round ranks by S per volume instead: use `load_run` where that matters).
+    """
+    steps = read_steps(source.store, run_id)
+    rounds = sorted({int(m.group(1)) for key in steps if (m := _ROUND.match(key))})
+    out = []
+    for k in rounds:
+        record = _stored_round(steps, k)
+        record.notes = []
+        out.append(record)
+    return out
+
+
 def load_run_from(db: str | Path, run_id: str) -> RunData:
     source = open_source(db)
     try:
