@@ -215,9 +215,14 @@ class ExperimentStore:
         """Insert the rows not stored yet (pending); a row whose job another row already trained gets its result."""
         now = utcnow()
         with self.db.write() as session:
-            stored = {r.slot: r.job_sha256 for r in session.execute(
-                sa.select(ExperimentTraining.slot, ExperimentTraining.job_sha256)
-                .where(ExperimentTraining.experiment_id == experiment_id))}
+            rows = session.execute(sa.select(ExperimentTraining.slot, ExperimentTraining.job_sha256,
+                                             ExperimentTraining.candidate_id)
+                                   .where(ExperimentTraining.experiment_id == experiment_id)
+                                   .order_by(ExperimentTraining.id)).all()
+            stored = {r.slot: r.job_sha256 for r in rows}
+            trained_as: dict[str, str] = {}  # job sha256 -> the candidate id its one training has
+            for r in rows:
+                trained_as.setdefault(r.job_sha256, r.candidate_id)
             for p in planned:
                 sha = p.job_sha256
                 if p.slot in stored:
@@ -232,7 +237,7 @@ class ExperimentStore:
                     morphology=p.morphology, reward=p.reward, search_seed=p.search_seed,
                     source_candidate_id=p.source_candidate_id, repeat=p.repeat, seed=job.seed,
                     params=list(job.params or []), reward_source=job.reward_source, job_sha256=sha,
-                    candidate_id=job.candidate_id, state=TrainingState.PENDING, metrics={}, attempts=0,
+                    candidate_id=trained_as.setdefault(sha, job.candidate_id), state=TrainingState.PENDING, metrics={}, attempts=0,
                     artifact_dir=relative_artifact_dir(job.artifact_dir, artifact_root), created_at=now))
                 stored[p.slot] = sha
             session.flush()
@@ -262,6 +267,7 @@ class ExperimentStore:
             result = session.execute(sa.update(ExperimentTraining).where(
                 ExperimentTraining.experiment_id == experiment_id, ExperimentTraining.job_sha256 == job_sha256,
                 ExperimentTraining.state == TrainingState.PENDING).values(
+                candidate_id=outcome.candidate_id,
                 state=TrainingState.SUCCEEDED if outcome.ok else TrainingState.FAILED, s=outcome.s,
                 s_3d=outcome.s_3d, metrics=outcome.metrics, error=outcome.error, attempts=outcome.attempts,
                 artifact_dir=relative or outcome.artifact_dir, finished_at=utcnow()))
