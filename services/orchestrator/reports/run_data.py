@@ -10,6 +10,7 @@ its last complete round; the rounds after that are assembled from their stored s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import sqlite3
@@ -114,11 +115,6 @@ class _ReplayStore:
         return sorted(self._steps)
 
 
-def read_steps(store, run_id: str) -> dict[str, dict]:
-    """Every stored step of a run, through the StepStore interface (both stores implement it)."""
-    return {key: payload for key in store.keys(run_id) if (payload := store.get(run_id, key)) is not None}
-
-
 def _replay(steps: dict[str, dict], run_id: str, spec: RunSpec) -> RunOutcome:
     override = spec.model_dump(mode="json")
     engine = Engine(_RefusingLLM(), _RefusingTrainer(), None, _ReplayStore(steps, override), Path("/nonexistent"))
@@ -186,9 +182,9 @@ def rebuild_outcome(steps: dict[str, dict], run_id: str, spec: RunSpec | None = 
         return _replay(steps, run_id, spec), True
     except _NotStored:
         pass
-    stored_rounds = sorted({int(m.group(1)) for key in steps if (m := _ROUND.match(key))})
+    numbers = sorted({int(m.group(1)) for key in steps if (m := _ROUND.match(key))})
     prefix: RunOutcome | None = None
-    for n in range(min(spec.rounds - 1, max(stored_rounds, default=0)), 0, -1):
+    for n in range(min(spec.rounds - 1, max(numbers, default=0)), 0, -1):
         try:
             prefix = _replay(steps, run_id, spec.model_copy(update={"rounds": n}))
             break
@@ -196,7 +192,7 @@ def rebuild_outcome(steps: dict[str, dict], run_id: str, spec: RunSpec | None = 
             continue
     rounds = list(prefix.rounds) if prefix else []
     stats = prefix.reliability if prefix else ReliabilityStats()
-    for k in (k for k in stored_rounds if k > len(rounds)):
+    for k in (k for k in numbers if k > len(rounds)):
         record = _stored_round(steps, k)
         rounds.append(record)
         stats = _count(stats, record)
@@ -217,18 +213,20 @@ def _sqlite_tables(path: Path) -> set[str]:
 
 
 class StepStoreSource:
-    """The SQLite step store `d2c run` writes (OUT/d2c.sqlite), with the ledger beside it."""
+    """The SQLite step store `d2c run` writes (OUT/d2c.sqlite), with the ledger beside it; opened read-only."""
 
     def __init__(self, path: Path, ledger_path: Path | None = None):
-        from services.orchestrator.engine.step_store import SQLiteStepStore
-
         self.path = path
-        self.store = SQLiteStepStore(path)
+        self._conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30.0, check_same_thread=False)
         self.ledger_path = ledger_path or path.parent / "llm_ledger.sqlite"
         self.description = str(path)
 
     def run_ids(self) -> list[str]:
-        return self.store.runs()
+        return [r[0] for r in self._conn.execute("SELECT DISTINCT run_id FROM engine_steps ORDER BY run_id")]
+
+    def steps(self, run_id: str) -> dict[str, dict]:
+        rows = self._conn.execute("SELECT key, payload FROM engine_steps WHERE run_id = ?", (run_id,)).fetchall()
+        return {key: json.loads(payload) for key, payload in rows}
 
     def state(self, run_id: str, steps: dict[str, dict]) -> str:
         return "succeeded" if "run/outcome" in steps else "incomplete"
@@ -239,33 +237,31 @@ class StepStoreSource:
     def ledger(self, run_id: str) -> list[LedgerEntry]:
         if not self.ledger_path.is_file():
             return []
-        from services.llm_gateway.ledger import SQLiteLedger
+        from services.llm_gateway.ledger import LedgerEntry
 
-        ledger = SQLiteLedger(self.ledger_path)
-        try:
-            return ledger.entries(run_id)
-        finally:
-            ledger.close()
+        names = list(LedgerEntry.model_fields)
+        with contextlib.closing(sqlite3.connect(f"file:{self.ledger_path}?mode=ro", uri=True, timeout=30.0)) as conn:
+            columns = ", ".join(f'"{n}"' for n in names)
+            rows = conn.execute(f"SELECT {columns} FROM llm_ledger WHERE run_id = ? ORDER BY rowid",
+                                (run_id,)).fetchall()
+        return [LedgerEntry.model_validate(dict(zip(names, row, strict=True))) for row in rows]
 
     def artifact_roots(self) -> list[Path]:
         return [self.path.parent / "candidates", self.path.parent]
 
     def close(self) -> None:
-        self.store.close()
+        self._conn.close()
 
 
 class ServiceSource:
     """The service database (`d2c serve`): steps in `engine_steps`, the ledger in `llm_calls`."""
 
     def __init__(self, db, artifact_root: Path | None = None):
-        from services.orchestrator.storage.step_store import DatabaseStepStore
-
         self.db = db
         root = artifact_root
         if root is None and db.is_sqlite and db.url.database:
             root = Path(db.url.database).expanduser().resolve().parent / "artifacts"  # the service's default layout
         self._roots = [root] if root is not None else []
-        self.store = DatabaseStepStore(db, root or Path("/nonexistent"))
         self.description = db.safe_url
 
     def run_ids(self) -> list[str]:
@@ -275,6 +271,16 @@ class ServiceSource:
 
         with self.db.read() as session:
             return list(session.scalars(sa.select(Run.id).order_by(Run.id)))
+
+    def steps(self, run_id: str) -> dict[str, dict]:
+        import sqlalchemy as sa
+
+        from services.orchestrator.storage.tables import EngineStep
+
+        with self.db.read() as session:  # one query for the whole run (not a transaction per step)
+            rows = session.execute(sa.select(EngineStep.key, EngineStep.payload)
+                                   .where(EngineStep.run_id == run_id)).all()
+        return {key: json.loads(payload) for key, payload in rows}
 
     def _row(self, run_id: str):
         from services.orchestrator.storage.tables import Run
@@ -330,7 +336,7 @@ def load_run(source: StepStoreSource | ServiceSource, run_id: str) -> RunData:
     known = source.run_ids()
     if run_id not in known:
         raise UnknownRun(run_id, source.description, known)
-    steps = read_steps(source.store, run_id)
+    steps = source.steps(run_id)
     outcome, complete = rebuild_outcome(steps, run_id, source.spec(run_id))
     notes = []
     if not complete:
@@ -348,7 +354,7 @@ def stored_rounds(source: StepStoreSource | ServiceSource, run_id: str) -> list[
     proposals, programs, candidates and judges are as stored; `winner_id` is the round's argmax S
     (RoboMoRe's coarse round ranks by S per volume instead: use `load_run` where that matters).
     """
-    steps = read_steps(source.store, run_id)
+    steps = source.steps(run_id)
     rounds = sorted({int(m.group(1)) for key in steps if (m := _ROUND.match(key))})
     out = []
     for k in rounds:
