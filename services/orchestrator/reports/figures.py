@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import io
 import math
+import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -58,7 +59,8 @@ def method_colour(method: str, order: Sequence[str] = ()) -> str:
     if method in METHOD_COLOURS:
         return METHOD_COLOURS[method]
     unknown = [m for m in order if m not in METHOD_COLOURS]
-    index = unknown.index(method) if method in unknown else abs(hash(method))
+    # str hash() is salted per process; crc32 keeps a colour stable between reports.
+    index = unknown.index(method) if method in unknown else zlib.crc32(method.encode())
     return _EXTRA_COLOURS[index % len(_EXTRA_COLOURS)]
 
 

@@ -236,8 +236,9 @@ def _reliability_section(run: RunData) -> Section:
         ["Reward programs generated", str(stats.reward_programs)],
         ["… compiled and passed the checks at the first attempt", f"{stats.reward_first_attempt_ok} "
                                                                   f"({pct(rates['reward_first_attempt_compile_rate'])})"],
-        ["… repaired after a failed first attempt", f"{stats.reward_repaired} "
-                                                    f"({pct(rates['reward_repair_success_rate'])} of those that failed)"],
+        ["… repaired after a failed first attempt", f"{stats.reward_repaired}" + (
+            f" ({pct(rates['reward_repair_success_rate'])} of those that failed)"
+            if rates["reward_repair_success_rate"] is not None else "")],
         ["… discarded after every repair failed", str(stats.reward_discarded)],
         ["Design proposals", str(stats.design_proposals)],
         ["… valid at the first attempt", f"{stats.design_first_attempt_ok} "
