@@ -129,6 +129,9 @@ def test_databases_that_are_not_there_or_hold_no_runs_are_refused_with_what_they
         open_source(junk)
     with pytest.raises(ReportDataError, match="'mysql' is not supported"):
         open_source("mysql://u@h/db")
+    with pytest.raises(ReportDataError, match=r"u:\*\*\*@127.0.0.1:1/db cannot be read") as refused:
+        open_source("postgresql://u:s3cret@127.0.0.1:1/db")  # nothing listens on port 1
+    assert "s3cret" not in str(refused.value)
 
 
 def test_a_step_store_source_reads_the_same_steps_as_the_engines_store(step_store_runs):

@@ -29,7 +29,7 @@ SIZES_IN: dict[str, tuple[float, float]] = {
 }
 # Colour per method, fixed so a method looks the same in every figure of every report.
 METHOD_COLOURS = {
-    "d2c": "#1f5fa8", "zero_shot": "#7f7f7f", "single_agent": "#e08a1e", "thesis_only": "#8c5fb4",
+    "d2c": "#1f5fa8", "zero_shot": "#c44e9e", "single_agent": "#e08a1e", "thesis_only": "#8c5fb4",
     "no_judges": "#56a0d3", "eureka": "#2ca02c", "bo": "#d62728", "robomore": "#9c6b3c", "default": "#444444",
 }
 METHOD_LABELS = {
@@ -38,6 +38,8 @@ METHOD_LABELS = {
 }
 TASK_LABELS = {"ant": "Ant", "half_cheetah": "HalfCheetah", "hopper": "Hopper", "swimmer": "Swimmer",
                "walker2d": "Walker2D"}
+# Reference lines are dashed, as in the paper; zero-shot's longer dashes tell it from Default's.
+ZERO_SHOT_DASHES = (0, (7, 3))
 _EXTRA_COLOURS = ["#17becf", "#bcbd22", "#e377c2", "#8c564b", "#9467bd"]
 
 STYLE = {
@@ -208,7 +210,7 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
         ax.axhline(default, color=METHOD_COLOURS["default"], linestyle="--", linewidth=1.3,
                    label=f"Default ({default:,.0f})")
     if zero_shot is not None:
-        ax.axhline(zero_shot, color=METHOD_COLOURS["zero_shot"], linestyle=":", linewidth=1.5,
+        ax.axhline(zero_shot, color=METHOD_COLOURS["zero_shot"], linestyle=ZERO_SHOT_DASHES, linewidth=1.5,
                    label=f"zero-shot ({zero_shot:,.0f})")
     all_rounds = sorted({c[0] for c in candidates} | {b[0] for b in best} | set(failed))
     if all_rounds:
@@ -361,7 +363,7 @@ def normalised_rounds_figure(panels: Sequence[tuple[str, Mapping[str, Band]]],
             ax.fill_between(band.rounds, mean - std, mean + std, color=colour, alpha=0.18, linewidth=0)
         ax.axhline(1.0, color=METHOD_COLOURS["default"], linestyle="--", linewidth=1, label="Default (1.0)")
         if task in zero_shot:
-            ax.axhline(zero_shot[task], color=METHOD_COLOURS["zero_shot"], linestyle=":", linewidth=1.6,
+            ax.axhline(zero_shot[task], color=METHOD_COLOURS["zero_shot"], linestyle=ZERO_SHOT_DASHES, linewidth=1.6,
                        label="zero-shot (final)")
         rounds = sorted({r for b in bands.values() for r in b.rounds})
         if rounds:

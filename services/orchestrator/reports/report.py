@@ -124,7 +124,7 @@ def _progress_section(outcome, default_s: float | None, zero_shot_s: float | Non
         return section
     caption = ("Every trained candidate's S (dots), the best S found so far after each round (line)"
                + (", the Default design with the Default reward (dashed)" if default_s is not None else "")
-               + (", the zero-shot optimum (dotted)" if zero_shot_s is not None else "")
+               + (", the zero-shot optimum (long dashes)" if zero_shot_s is not None else "")
                + (f"; {len(failed)} failed candidates marked × at 0" if failed else "") + ".")
     section.blocks.append(Figure("best_so_far", fig.best_so_far_figure(
         scored, best, default=default_s, zero_shot=zero_shot_s, failed=failed,
@@ -467,7 +467,7 @@ def _rounds_progress_section(results, methods: list[str]) -> Section:
         return section
     section.blocks.append(Figure("normalised_over_rounds", fig.normalised_rounds_figure(panels, zero_shot),
                                  "Best-so-far Default-normalised score after each round: mean over search seeds "
-                                 "(line) ± std (band). Dashed: Default (1.0); dotted: zero-shot's final score "
+                                 "(line) ± std (band). Dashed: Default (1.0); long dashes: zero-shot's final score "
                                  "(its whole candidate budget without feedback), where zero-shot was run."))
     return section
 

@@ -308,6 +308,21 @@ class ServiceSource:
         self.db.dispose()
 
 
+def _check_service_tables(database) -> None:
+    import sqlalchemy as sa
+
+    try:
+        tables = set(sa.inspect(database.engine).get_table_names())
+    except sa.exc.SQLAlchemyError as exc:
+        database.dispose()
+        raise ReportDataError(f"database {database.safe_url} cannot be read: {type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0]}") from None
+    if not {"runs", "engine_steps"} <= tables:
+        database.dispose()
+        raise ReportDataError(f"database {database.safe_url} has no service tables (runs, engine_steps); run "
+                              "`d2c serve` on it once to create them, or give a `d2c run` step store")
+
+
 def open_source(db: str | Path, artifact_root: Path | None = None) -> StepStoreSource | ServiceSource:
     """A `d2c run` step store (SQLite file) or the service database (SQLite file or PostgreSQL URL)."""
     from services.orchestrator.storage.database import Database, DatabaseURLError
@@ -315,9 +330,11 @@ def open_source(db: str | Path, artifact_root: Path | None = None) -> StepStoreS
     text = str(db)
     if "://" in text and not text.startswith("sqlite:"):
         try:
-            return ServiceSource(Database(text), artifact_root)
+            database = Database(text)
         except DatabaseURLError as exc:
             raise ReportDataError(str(exc)) from None
+        _check_service_tables(database)
+        return ServiceSource(database, artifact_root)
     path = Path(text[len("sqlite:///"):] if text.startswith("sqlite:///") else text).expanduser()
     if not path.is_file():
         raise ReportDataError(f"database {text!r}: no such file (give the d2c.sqlite of a `d2c run` output folder, "
