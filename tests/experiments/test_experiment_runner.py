@@ -184,6 +184,22 @@ def test_a_stop_request_during_the_retrainings_keeps_every_finished_row(tmp_path
     assert len(trainer.jobs) == 3 + 8 == len({j.candidate_id for j in trainer.jobs})  # 8 distinct retraining jobs
 
 
+def test_a_stop_request_inside_a_search_leaves_its_run_failed_not_queued(tmp_path, make_db, harness):
+    db = make_db(f"sqlite:///{tmp_path / 'd2c.sqlite'}")
+    trainer = FormulaTrainer()
+    stop = {"after": 2}  # the Default search, then one of the D2C round's two candidates
+    runner, _, _ = harness(db, trainer=trainer, should_stop=lambda: stop["after"] is not None
+                           and len(trainer.jobs) >= stop["after"])
+    spec = _spec(seeds=[0], rounds=1)
+    with pytest.raises(ExperimentStopped, match=r"search e1.swimmer.d2c.s0 stopped before r1/train \(after "):
+        runner.run(spec, "e1")
+    run = RunStore(db).get("e1.swimmer.d2c.s0")
+    assert run.state is RunState.FAILED and run.owner is None  # a `d2c serve` would run a queued one itself
+    assert run.error.startswith("the experiment was stopped before r1/train")
+    stop["after"] = None
+    assert runner.run(spec, "e1").state == "succeeded" and len(trainer.jobs) == 3 + 8
+
+
 def test_a_rerun_with_another_spec_is_refused_naming_the_fields(tmp_path, make_db, harness):
     db = make_db(f"sqlite:///{tmp_path / 'd2c.sqlite'}")
     runner, _, _ = harness(db)
@@ -205,7 +221,7 @@ def test_a_search_owned_by_a_live_process_is_not_taken_over(tmp_path, make_db, h
     runner, _, trainer = harness(db)
     with pytest.raises(ExperimentBusy, match=rf"search run '{run_id}' is running under elsewhere:1:executor"):
         runner.run(spec, "e1")
-    assert trainer.jobs == []
+    assert trainer.jobs == [] and load_experiment(db, "e1").state == "running"  # that process's word counts
     with db.write() as session:  # that process stopped beating: its lease has run out
         session.get(Run, run_id).heartbeat_at = utcnow().replace(year=2000)
     assert runner.run(spec, "e1").search("swimmer", "default", 0).state == "succeeded"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
@@ -113,3 +114,12 @@ def test_search_run_ids_fit_the_runs_table_and_the_api():
     for bad in ("", "has.dot", "x" * 25, "-lead", "sp ace"):
         with pytest.raises(ValueError, match="must be 1 to 24 letters, digits"):
             check_experiment_id(bad)
+
+
+def test_the_example_specs_load():
+    root = Path(__file__).resolve().parents[2] / "examples"
+    paper = load_spec(root / "experiment-paper.toml")
+    assert paper.tasks == ["ant", "half_cheetah", "hopper", "swimmer", "walker2d"] and paper.repeats == 5
+    assert paper.identity() == ExperimentSpec(name=paper.name, tasks=paper.tasks).identity()  # the paper's defaults
+    smoke = load_spec(root / "experiment-smoke.yaml")
+    assert smoke.methods == [Method.D2C, Method.DEFAULT] and smoke.budget == "smoke"

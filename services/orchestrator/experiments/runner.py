@@ -31,7 +31,12 @@ from services.orchestrator.experiments.spec import (
     repeat_seeds,
     search_run_id,
 )
-from services.orchestrator.experiments.store import ExperimentStore, PlannedTraining, new_owner
+from services.orchestrator.experiments.store import (
+    ExperimentBusy,
+    ExperimentStore,
+    PlannedTraining,
+    new_owner,
+)
 from services.orchestrator.service.run_adapters import PhaseTrackingLLM, RunContext, RunProgress, RunTrainer
 from services.orchestrator.storage.candidates import CandidateStore
 from services.orchestrator.storage.database import Database
@@ -157,6 +162,8 @@ class ExperimentRunner:
                 self._search(spec, experiment_id, task, method, seed)
             self.store.set_stage(experiment_id, "retraining")
             self._retrain(spec, experiment_id)
+        except ExperimentBusy:  # another process is advancing this experiment: its state is that process's
+            raise
         except BaseException as exc:  # an interruption too: the experiment is marked, the work is kept
             self.store.finish(experiment_id, ExperimentState.FAILED, f"{type(exc).__name__}: {exc}"[:4000])
             raise
@@ -194,7 +201,9 @@ class ExperimentRunner:
                 outcome = engine.run(run_spec, run_id)
             except RunCancelled as stop:
                 cancelled = runs.cancel_requested(run_id)
-                runs.finish(run_id, self.owner, RunState.CANCELLED if cancelled else RunState.QUEUED)
+                # Not back to `queued`: a `d2c serve` on this database would pick the search up on its own.
+                runs.finish(run_id, self.owner, RunState.CANCELLED if cancelled else RunState.FAILED,
+                            error=None if cancelled else f"the experiment was stopped before {stop.where}")
                 raise ExperimentStopped(f"search {run_id} {'was cancelled' if cancelled else 'stopped'} before "
                                         f"{stop.where}") from None
             except BaseException as exc:
