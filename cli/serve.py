@@ -18,6 +18,9 @@ def register(subparsers) -> None:
                                                "actors [D2C_WORKERS]")
     p.add_argument("--gpu-workers", action="store_true", default=None,
                    help="Ray actors take one GPU each [D2C_WORKER_GPUS]")
+    p.add_argument("--ray-address", help="Ray cluster for --workers: HOST:PORT of its GCS, 'auto' (the cluster "
+                                         "`ray start` left on this machine) or 'local' (a private runtime; the "
+                                         "default unless RAY_ADDRESS is set) [D2C_RAY_ADDRESS]")
     p.add_argument("--data-dir", help="artifacts, LLM cache, pictures, default database (default ./d2c-data) "
                                       "[D2C_DATA_DIR]")
     p.add_argument("--max-active-runs", type=int, help="runs advanced at once (default 2) [D2C_MAX_ACTIVE_RUNS]")
@@ -28,8 +31,8 @@ def register(subparsers) -> None:
 
 
 _FLAG_SETTING = {"db": "database_url", "host": "host", "port": "port", "workers": "workers",
-                 "gpu_workers": "worker_gpus", "data_dir": "data_dir", "max_active_runs": "max_active_runs",
-                 "paused": "executor_paused"}
+                 "gpu_workers": "worker_gpus", "ray_address": "ray_address", "data_dir": "data_dir",
+                 "max_active_runs": "max_active_runs", "paused": "executor_paused"}
 
 
 def serve(args) -> int:

@@ -15,7 +15,7 @@
 # /etc/d2c/orchestrator.env on the head host's own disk (owner uid 1000, mode 0400), mounted into the
 # head's container only, never on the shared file system the trainers see (docs/deployment.md):
 #   ray exec deploy/ray/cluster-8x1gpu.yaml --screen \
-#     'set -a; . /etc/d2c/orchestrator.env; set +a; D2C_WORKERS=8 D2C_WORKER_GPUS=true \
+#     'set -a; . /etc/d2c/orchestrator.env; set +a; RAY_ADDRESS=127.0.0.1:6379 D2C_WORKERS=8 D2C_WORKER_GPUS=true \
 #      d2c-wait-for-ray --gpus 8 && d2c serve --host 0.0.0.0 --port 8000'
 cluster_name: d2c-8x1gpu
 

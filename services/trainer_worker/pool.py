@@ -117,20 +117,66 @@ class LocalTrainerPool:
 
 
 # ---- Ray --------------------------------------------------------------------------------------------
+RAY_ADDRESS_ENV = "D2C_RAY_ADDRESS"
+LOCAL = "local"
+
+
+def ray_address(explicit: str | None = None) -> str:
+    """The Ray cluster the pool uses: `explicit`, else D2C_RAY_ADDRESS, else RAY_ADDRESS, else "local".
+
+    "local" starts a private runtime in this process. A bare `ray.init()` would instead join the
+    latest cluster that `ray start` left on this machine (/tmp/ray/ray_current_cluster), possibly a
+    stale one of another project; "auto" asks for exactly that, HOST:PORT names a cluster's GCS.
+    """
+    for value in (explicit, os.environ.get(RAY_ADDRESS_ENV), os.environ.get("RAY_ADDRESS")):
+        if value is not None and value.strip():
+            address = value.strip()
+            if address.startswith("ray://"):
+                raise ValueError(f"Ray address {address!r}: Ray Client URLs (ray://) are not supported; the pool "
+                                 "must run as a driver of the cluster: use HOST:PORT of its GCS (e.g. ray-head:6379), "
+                                 "'auto' or 'local'")
+            return address
+    return LOCAL
+
+
+def _ray_init(address: str, runtime_env: dict, **kwargs: Any) -> None:
+    """ray.init with this process's secret variables hidden from anything it starts, and RAY_ADDRESS
+    out of the way so that the address given is the one used."""
+    import ray
+
+    env_vars = {**secret_env.runtime_env_overrides(), **runtime_env.get("env_vars", {})}
+    saved = os.environ.pop("RAY_ADDRESS", None)
+    try:
+        with secret_env.hidden_from_children():
+            ray.init(address=address, runtime_env={**runtime_env, "env_vars": env_vars}, **kwargs)
+    finally:
+        if saved is not None:
+            os.environ["RAY_ADDRESS"] = saved
+
+
 def start_local_ray(num_cpus: int | None = None, num_gpus: int | None = None, **kwargs: Any) -> None:
-    """Start a local Ray runtime whose processes never see this process's secret variables.
+    """Start a private local Ray runtime whose processes never see this process's secret variables.
 
     The raylet and every worker inherit the environment of the process that starts them (DESIGN.md
     §6), so secret variables are taken out of os.environ while the runtime starts and put back
     afterwards; the job-level runtime_env also blanks every known key variable.
     """
+    runtime_env = kwargs.pop("runtime_env", None) or {}
+    _ray_init(LOCAL, runtime_env, num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False, **kwargs)
+
+
+def connect_ray(address: str | None = None) -> str:
+    """Join the cluster `ray_address(address)` names (starting a local one for "local"), unless this
+    process is connected already; returns the GCS address in use."""
     import ray
 
-    runtime_env = kwargs.pop("runtime_env", None) or {}
-    env_vars = {**secret_env.runtime_env_overrides(), **runtime_env.get("env_vars", {})}
-    with secret_env.hidden_from_children():
-        ray.init(num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False,
-                 runtime_env={**runtime_env, "env_vars": env_vars}, **kwargs)
+    if not ray.is_initialized():
+        resolved = ray_address(address)
+        if resolved == LOCAL:
+            start_local_ray()
+        else:
+            _ray_init(resolved, {}, logging_level="ERROR", log_to_driver=False)
+    return str(ray.get_runtime_context().gcs_address)
 
 
 class TrainerActor:
@@ -180,7 +226,7 @@ def _initial_environ_secrets() -> dict[str, bool]:
 class _Slot:
     index: int
     actor: Any
-    pid: int | None = None
+    pid: int | None = None  # known once the actor answered: until then it may not even be placed
     generation: int = 0
 
 
@@ -206,14 +252,17 @@ class RayTrainerPool:
     def __init__(self, num_actors: int | None = None, *, use_gpus: bool | None = None, gpus_per_actor: float = 1.0,
                  cpus_per_actor: float = 1.0, timeout_s: float | None = None, max_attempts: int = 3,
                  retry_timeouts: bool = False, compilation_cache_dir: str | os.PathLike | None = None,
-                 memory_fraction: float | None = None,
+                 memory_fraction: float | None = None, start_timeout_s: float = 600.0,
+                 address: str | None = None,
                  on_dispatch: Callable[[DispatchInfo], None] | None = None):
         import ray
 
         if max_attempts < 1:
             raise ValueError(f"max_attempts = {max_attempts} must be at least 1")
-        if not ray.is_initialized():
-            start_local_ray()
+        if start_timeout_s <= 0:
+            raise ValueError(f"start_timeout_s = {start_timeout_s} must be positive")
+        self.address = connect_ray(address)
+        self.start_timeout_s = start_timeout_s
         resources = ray.cluster_resources()
         gpus = float(resources.get("GPU", 0.0))
         self.use_gpus = gpus >= gpus_per_actor if use_gpus is None else use_gpus
@@ -262,10 +311,14 @@ class RayTrainerPool:
         self.replaced_actors += 1
 
     def describe(self) -> list[dict]:
-        """Each actor's describe(): pid, GPU ids, what secrets it can see (names only)."""
+        """Each actor's describe(): pid, GPU ids, what secrets it can see (names only). Waits for every
+        actor to be up."""
         import ray
 
-        return ray.get([s.actor.describe.remote() for s in self._slots])
+        described = ray.get([s.actor.describe.remote() for s in self._slots])
+        for slot, answer in zip(self._slots, described, strict=True):
+            slot.pid = int(answer["pid"])
+        return described
 
     def _pid(self, slot: _Slot) -> int:
         import ray
@@ -276,35 +329,64 @@ class RayTrainerPool:
 
     # ---- jobs -----------------------------------------------------------------------------------
     def submit(self, jobs: Iterable[TrainingJob]) -> Iterator[PoolResult]:
+        """Dispatch to actors known to be up; a replaced actor waits in `starting` until it answers.
+
+        An actor is given a job only once it has answered a call: a replacement that cannot be placed
+        (its node is gone and no other node has a free GPU) must not hold a job while other actors
+        free up. When jobs are waiting and every actor is still starting for `start_timeout_s`, the
+        waiting jobs fail with the cluster's resources in the message instead of waiting forever.
+        """
         import ray
         from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError, WorkerCrashedError
 
         jobs = list(jobs)
         _check_unique(jobs)
         pending: collections.deque[tuple[TrainingJob, int]] = collections.deque((j, 1) for j in jobs)
-        free: collections.deque[_Slot] = collections.deque(self._slots)
+        free: collections.deque[_Slot] = collections.deque(s for s in self._slots if s.pid is not None)
+        starting: dict[Any, _Slot] = {}
         running: dict[Any, _Running] = {}
+        stalled_since: float | None = None  # jobs waiting, no actor up or busy
+
+        def probe(slot: _Slot) -> None:
+            starting[slot.actor.describe.remote()] = slot
+
+        def replace(slot: _Slot) -> None:
+            self._replace(slot)
+            probe(slot)
+
+        for slot in self._slots:
+            if slot.pid is None:
+                probe(slot)
         try:
             while pending or running:
                 while pending and free:
                     slot, (job, attempt) = free.popleft(), pending.popleft()
                     if self.on_dispatch is not None:
-                        pid = self._pid(slot)  # before the job: the actor runs one call at a time
                         self.on_dispatch(DispatchInfo(candidate_id=job.candidate_id, attempt=attempt,
-                                                      slot=slot.index, actor_pid=pid))
+                                                      slot=slot.index, actor_pid=self._pid(slot)))
                     timeout = job.timeout_s or self.timeout_s
                     ref = slot.actor.train.remote(job.model_dump_json())
                     running[ref] = _Running(slot, job, attempt, time.monotonic() + timeout if timeout else None,
                                             timeout)
+                now = time.monotonic()
+                if pending and not running and not free:
+                    stalled_since = now if stalled_since is None else stalled_since
+                    if now - stalled_since >= self.start_timeout_s:
+                        yield from self._unplaceable(pending)
+                        pending.clear()
+                        continue
+                else:
+                    stalled_since = None
                 deadlines = [r.deadline for r in running.values() if r.deadline is not None]
-                wait_s = max(0.0, min(deadlines) - time.monotonic()) if deadlines else None
-                ready, _ = ray.wait(list(running), num_returns=1, timeout=wait_s)
+                if stalled_since is not None:
+                    deadlines.append(stalled_since + self.start_timeout_s)
+                wait_s = max(0.0, min(deadlines) - now) if deadlines else None
+                ready, _ = ray.wait([*running, *starting], num_returns=1, timeout=wait_s)
                 if not ready:
                     now = time.monotonic()
                     for ref, run in [(r, x) for r, x in running.items() if x.deadline is not None and x.deadline <= now]:
                         del running[ref]
-                        self._replace(run.slot)
-                        free.append(run.slot)
+                        replace(run.slot)
                         if self.retry_timeouts and run.attempt < self.max_attempts:
                             pending.appendleft((run.job, run.attempt + 1))
                         else:
@@ -312,12 +394,20 @@ class RayTrainerPool:
                                                 f"(attempt {run.attempt}); the actor was killed and replaced")
                     continue
                 for ref in ready:
+                    if ref in starting:
+                        slot = starting.pop(ref)
+                        try:
+                            slot.pid = int(ray.get(ref)["pid"])
+                        except (RayActorError, WorkerCrashedError, RayTaskError):  # it died while starting
+                            replace(slot)
+                            continue
+                        free.append(slot)
+                        continue
                     run = running.pop(ref)
                     try:
                         outcome = PoolResult.model_validate_json(ray.get(ref))
                     except (RayActorError, WorkerCrashedError, GetTimeoutError) as exc:
-                        self._replace(run.slot)
-                        free.append(run.slot)
+                        replace(run.slot)
                         finished = artifacts.completed_result(run.job.artifact_dir, run.job.fingerprint())
                         if finished is not None:  # it died after writing result.json: the work is done
                             yield PoolResult(candidate_id=run.job.candidate_id, status="ok", attempts=run.attempt,
@@ -337,6 +427,21 @@ class RayTrainerPool:
         finally:
             for run in running.values():  # abandoned (the caller stopped iterating): free the actors
                 self._replace(run.slot)
+
+    def _unplaceable(self, pending: Iterable[tuple[TrainingJob, int]]) -> Iterator[PoolResult]:
+        import ray
+
+        try:
+            available = {k: v for k, v in ray.available_resources().items() if k in ("CPU", "GPU")}
+        except Exception:  # the cluster itself may be unreachable: the message says so
+            available = "unknown (cluster unreachable)"
+        need = self._options["num_gpus"] and f"{self._options['num_gpus']:g} GPU" or f"{self._options['num_cpus']:g} CPU"
+        for job, attempt in pending:
+            yield PoolResult(candidate_id=job.candidate_id, status="failed", attempts=max(attempt - 1, 0),
+                             artifact_dir=job.artifact_dir,
+                             error=f"no trainer actor could be placed within start_timeout_s = "
+                                   f"{self.start_timeout_s:g} s (each needs {need}; the cluster has {available} "
+                                   f"free at {self.address!r}); the job was not run again")
 
     @staticmethod
     def _failure(run: _Running, status: Status, error: str) -> PoolResult:

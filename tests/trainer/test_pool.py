@@ -157,3 +157,83 @@ def test_waves_with_a_killed_actor_a_timeout_and_a_rejection(ray_runtime, smoke_
     assert victim_result.s == reference.s and victim_result.evaluation == reference.evaluation
     assert results["other"].result.s != victim_result.s  # another seed is another run
     assert artifacts.read_result(tmp_path / "slow") is None  # a killed run never looks complete
+
+
+class _UnplaceableReplacements(RayTrainerPool):
+    """Replacement actors ask for a resource no node has: they stand for a GPU whose node is gone
+    while every other node's GPU is taken."""
+
+    def _start_slot(self, index: int, generation: int = 0):
+        if generation == 0:
+            return super()._start_slot(index, generation)
+        from services.trainer_worker.pool import _Slot
+
+        options = {**self._options, "resources": {"node-that-left": 1}}
+        return _Slot(index=index, actor=self._actor_class.options(**options).remote(None), generation=generation)
+
+
+def _invalid_jobs(smoke_job, ppo_task, tmp_path, names):
+    # A rejected design needs no compilation: the actor answers in about a second.
+    bad = [0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08, -0.1]
+    return [smoke_job(ppo_task, 0, tmp_path / n, candidate_id=n, params=bad) for n in names]
+
+
+def _submit_in_thread(pool, jobs, limit_s: float) -> dict:
+    results: dict = {}
+    worker = threading.Thread(target=lambda: results.update({r.candidate_id: r for r in pool.submit(jobs)}),
+                              daemon=True)
+    worker.start()
+    worker.join(limit_s)
+    assert not worker.is_alive(), f"submit() still waiting after {limit_s} s (a job held by an unplaced actor?)"
+    return results
+
+
+@pytest.mark.slow
+def test_a_job_never_waits_on_a_replacement_that_cannot_be_placed(ray_runtime, smoke_job, ppo_task, tmp_path):
+    dispatched: list = []
+    with _UnplaceableReplacements(num_actors=2, use_gpus=False, max_attempts=3,
+                                  on_dispatch=lambda i: dispatched.append((i.candidate_id, i.attempt, i.slot))) as pool:
+        described = pool.describe()  # both up: the pool now counts on them
+        pids = {d["pid"] for d in described}
+        os.kill(described[0]["pid"], signal.SIGKILL)  # slot 0 dies; the first job sent to it comes back dead
+        time.sleep(1.0)
+        jobs = _invalid_jobs(smoke_job, ppo_task, tmp_path, ["a", "b", "c"])
+        results = _submit_in_thread(pool, jobs, limit_s=120)
+        assert len(pids) == 2 and pool.replaced_actors == 1
+    assert set(results) == {"a", "b", "c"}
+    assert {r.status for r in results.values()} == {"rejected"}
+    assert results["a"].attempts == 2  # sent to the dead actor first, then to the live one
+    assert [d for d in dispatched if d[0] == "a"] == [("a", 1, 0), ("a", 2, 1)]
+    assert all(slot == 1 for _, attempt, slot in dispatched if (_, attempt) != ("a", 1))  # never to the unplaced one
+
+
+@pytest.mark.slow
+def test_jobs_fail_clearly_when_no_actor_can_be_placed(ray_runtime, smoke_job, ppo_task, tmp_path):
+    with _UnplaceableReplacements(num_actors=1, use_gpus=False, max_attempts=3, start_timeout_s=3) as pool:
+        (described,) = pool.describe()
+        os.kill(described["pid"], signal.SIGKILL)
+        time.sleep(1.0)
+        started = time.monotonic()
+        results = _submit_in_thread(pool, _invalid_jobs(smoke_job, ppo_task, tmp_path, ["x", "y"]), limit_s=60)
+        waited = time.monotonic() - started
+    assert set(results) == {"x", "y"} and {r.status for r in results.values()} == {"failed"}
+    assert results["x"].attempts == 1 and results["y"].attempts == 0  # x ran once (on the dead actor), y never
+    assert "no trainer actor could be placed within start_timeout_s = 3 s" in results["y"].error
+    assert "each needs 1 CPU" in results["y"].error and repr(pool.address) in results["y"].error
+    assert ":" in pool.address  # the GCS address of the runtime in use
+    assert 3 <= waited < 30
+
+
+def test_the_ray_address_comes_from_the_argument_then_d2c_then_ray_then_local(monkeypatch):
+    from services.trainer_worker.pool import ray_address
+
+    monkeypatch.delenv("D2C_RAY_ADDRESS", raising=False)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert ray_address() == "local"  # never a stale `ray start` cluster by accident
+    monkeypatch.setenv("RAY_ADDRESS", "head:6379")
+    assert ray_address() == "head:6379"
+    monkeypatch.setenv("D2C_RAY_ADDRESS", " auto ")
+    assert ray_address() == "auto"
+    assert ray_address("10.0.0.5:6379") == "10.0.0.5:6379"
+    with pytest.raises(ValueError, match=r"'ray://head:10001'.*not supported.*HOST:PORT"):
+        ray_address("ray://head:10001")

@@ -95,7 +95,8 @@ class OrchestratorService:
                                "LLM-written reward code runs beside them; use --workers N to train in scrubbed "
                                "Ray actors")
             return InProcessTrainer()
-        return RayPoolTrainer(self.settings.workers, use_gpus=self.settings.worker_gpus)
+        return RayPoolTrainer(self.settings.workers, use_gpus=self.settings.worker_gpus,
+                              address=self.settings.ray_address)
 
     def _make_engine(self, run_id: str, should_stop: Callable[[], bool]) -> Engine:
         context = RunContext(run_id)

@@ -30,6 +30,8 @@ class ServiceSettings(BaseSettings):
     workers: int = Field(default=0, ge=0, le=256, description="0: train in this process; N: a Ray pool of N "
                                                              "trainer actors")
     worker_gpus: bool = Field(default=False, description="Ray actors take one GPU each instead of a CPU")
+    ray_address: str | None = Field(default=None, description="Ray cluster of the workers: HOST:PORT, 'auto' or "
+                                                              "'local'; default: RAY_ADDRESS if set, else 'local'")
     max_active_runs: int = Field(default=2, ge=1, le=64, description="runs advanced at the same time")
     executor_paused: bool = Field(default=False, description="accept runs but start none (maintenance)")
     reward_dry_run: bool = Field(default=True, description="reward checks include the sandboxed dry run")

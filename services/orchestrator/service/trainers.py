@@ -67,13 +67,14 @@ class RayPoolTrainer:
     mode = "ray"
 
     def __init__(self, num_actors: int, *, use_gpus: bool = False, timeout_s: float | None = None,
-                 make_pool: Callable[..., object] | None = None):
+                 address: str | None = None, make_pool: Callable[..., object] | None = None):
         """`make_pool(on_dispatch=...)` builds the pool (default: a RayTrainerPool of `num_actors`)."""
         if make_pool is None:
             from services.trainer_worker.pool import RayTrainerPool
 
             def make_pool(on_dispatch):
-                return RayTrainerPool(num_actors, use_gpus=use_gpus, timeout_s=timeout_s, on_dispatch=on_dispatch)
+                return RayTrainerPool(num_actors, use_gpus=use_gpus, timeout_s=timeout_s, address=address,
+                                      on_dispatch=on_dispatch)
 
         self._wave = threading.Lock()
         self._state = threading.Lock()
