@@ -23,6 +23,9 @@ budget = "smoke"
 repeats = 2
 crossover = true
 trainer = "batched"
+# One job per call: each retraining then runs a program the searches compiled (same width, same reward
+# table; designs and seeds are traced), so on the CPU the experiment compiles twice, not three times.
+max_batch = 1
 """
 
 
