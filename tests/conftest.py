@@ -29,3 +29,18 @@ def stock_env():
     """`stock_env(task_name) -> (env, vmapped jitted reset, vmapped jitted step)` for the default design
     with the stock reward, compiled once per session."""
     return _compiled_stock_env
+
+
+@pytest.fixture(scope="session")
+def real_run(tmp_path_factory):
+    """One real `d2c run` for the whole suite (MJX training, offline agents): swimmer, 2 rounds of 1 design x
+    1 reward, smoke budget, batched trainer. Returns (output folder, run id)."""
+    import json
+
+    from cli.main import main
+
+    out = tmp_path_factory.mktemp("real-run")
+    argv = ["run", "--task", "swimmer", "--rounds", "2", "--designs", "1", "--rewards", "1", "--budget", "smoke",
+            "--llm", "offline", "--seed", "0", "--trainer", "batched", "--out", str(out)]
+    assert main(argv) == 0, "the shared real run failed"
+    return out, json.loads((out / "archive.json").read_text())["run_id"]

@@ -1,0 +1,58 @@
+"""The report of a real stored run: the suite's one real `d2c run` (MJX training), reported by `d2c report`."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from cli.main import main
+from services.orchestrator.reports import figures as f
+
+
+def check_real_report(out: Path, run_id: str, report_dir: Path, capsys) -> None:
+    assert main(["report", "--run", run_id, "--db", str(out / "d2c.sqlite"), "-o", str(report_dir)]) == 0
+    printed = capsys.readouterr().out
+    archive = json.loads((out / "archive.json").read_text())
+    md = (report_dir / "report.md").read_text()
+    html = (report_dir / "report.html").read_text()
+
+    # Every figure the markdown links exists, and the HTML carries the same figures inline.
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert {"figures/best_so_far.png", "figures/best_design.png", "figures/training_curve.png",
+            "figures/round_winners.png"} <= set(links)
+    assert html.count('src="data:image/png;base64,') == len(links)
+    assert not re.search(r'(src|href)="(https?:)?//', html)
+    assert f"html: {report_dir / 'report.html'}" in printed
+
+    # The best design is really rendered: a picture of the declared size with more than one colour.
+    with Image.open(report_dir / "figures" / "best_design.png") as image:
+        assert image.size == f.size_px("gallery_cell")
+        pixels = np.asarray(image.convert("RGB"))
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50
+
+    # Tables hold the stored numbers: the per-round winners' S, the best reward program, the ledger's calls.
+    for c in archive["candidates"]:
+        assert f"| {c['candidate_id']} | {c['round']} |" in md.replace("\\_", "_")
+        assert f"{c['s']:,.1f}" in md
+    reward = (out / "best" / "reward.py").read_text().rstrip()
+    assert reward in md
+    import sqlite3
+
+    with sqlite3.connect(out / "llm_ledger.sqlite") as db:
+        calls = db.execute("SELECT COUNT(*) FROM llm_ledger WHERE run_id = ? AND outcome IN ('ok', 'invalid')",
+                           (run_id,)).fetchone()[0]
+    total = next(line for line in md.splitlines() if line.startswith("| Total |"))
+    assert total.split(" | ")[5] == str(calls)
+    assert "| **State** | succeeded |" in md and "## Judges' critiques" in md
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(2400)  # includes the shared real run's setup (MJX compiles on a busy 2-core machine)
+def test_report_of_the_suites_real_run(real_run, tmp_path, capsys):
+    out, run_id = real_run
+    check_real_report(out, run_id, tmp_path / "report", capsys)
