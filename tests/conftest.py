@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 from functools import cache
+from pathlib import Path
+from typing import NamedTuple
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
@@ -34,7 +36,7 @@ def stock_env():
 @pytest.fixture(scope="session")
 def real_run(tmp_path_factory):
     """One real `d2c run` for the whole suite (MJX training, offline agents): swimmer, 2 rounds of 1 design x
-    1 reward, smoke budget, batched trainer. Returns (output folder, run id)."""
+    1 reward, smoke budget, batched trainer. Used by the `d2c run` end-to-end test and the report test."""
     import json
 
     from cli.main import main
@@ -43,4 +45,10 @@ def real_run(tmp_path_factory):
     argv = ["run", "--task", "swimmer", "--rounds", "2", "--designs", "1", "--rewards", "1", "--budget", "smoke",
             "--llm", "offline", "--seed", "0", "--trainer", "batched", "--out", str(out)]
     assert main(argv) == 0, "the shared real run failed"
-    return out, json.loads((out / "archive.json").read_text())["run_id"]
+    return RealRun(out, json.loads((out / "archive.json").read_text())["run_id"], tuple(argv))
+
+
+class RealRun(NamedTuple):
+    out: Path
+    run_id: str
+    argv: tuple[str, ...]  # the `d2c run` arguments that made it (a resume repeats them)

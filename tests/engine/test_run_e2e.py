@@ -1,4 +1,5 @@
-"""One real `d2c run` on the CPU: offline agents, the reward sandbox, MJX training, outputs, resume."""
+"""`d2c run` end to end on the CPU, on the suite's one real run (offline agents, the reward sandbox, MJX
+training with the batched trainer, outputs), then a resume that must train and ask nothing again."""
 
 from __future__ import annotations
 
@@ -11,30 +12,34 @@ from cli.main import main
 
 
 @pytest.mark.slow
-def test_d2c_run_end_to_end_and_resume(tmp_path, capsys):
-    out = tmp_path / "run"
-    argv = ["run", "--task", "swimmer", "--rounds", "1", "--designs", "1", "--rewards", "1", "--budget", "smoke",
-            "--llm", "offline", "--seed", "3", "--trainer", "local", "--out", str(out)]
-    assert main(argv) == 0
-    printed = capsys.readouterr().out
+@pytest.mark.timeout(2400)  # may include the shared real run's setup (MJX compiles on a busy 2-core machine)
+def test_d2c_run_end_to_end_and_resume(real_run, capsys):
+    out = real_run.out
     archive = json.loads((out / "archive.json").read_text())
-    (candidate,) = archive["candidates"]
-    assert candidate["state"] == "succeeded" and candidate["s"] > 0 and candidate["s_3d"] >= candidate["s"] - 1e-6
-    assert archive["best"] == candidate["candidate_id"] and candidate["candidate_id"] in printed
-    assert archive["reliability"]["reward_programs"] == 1 and archive["candidate_budget"] == 1
+    candidates = archive["candidates"]
+    assert sorted(c["round"] for c in candidates) == [1, 2] and archive["candidate_budget"] == 2
+    for c in candidates:
+        assert c["state"] == "succeeded" and c["s"] > 0 and c["s_3d"] >= c["s"] - 1e-6
+    best = max(candidates, key=lambda c: c["s"])
+    assert archive["best"] == best["candidate_id"] and archive["run_id"] == real_run.run_id
+    assert archive["best_per_round"]["2"] == pytest.approx(best["s"])  # best so far after the last round
+    assert archive["reliability"]["reward_programs"] == 2
     transcript = (out / "transcript.md").read_text()
-    assert "## Round 1" in transcript and "### Synthesis 0" in transcript and "antithesis (control agent)" in transcript
+    for heading in ("## Round 1", "## Round 2", "### Synthesis 0", "antithesis (control agent)", "## Outcome"):
+        assert heading in transcript
     assert (out / "best" / "design.xml").read_text().startswith("<mujoco")
     assert "[offline]" in (out / "best" / "reward.py").read_text()
     assert (out / "best" / "policy.msgpack").stat().st_size > 0
 
-    result_file = next((out / "candidates").rglob("result.json"))
-    mtime = result_file.stat().st_mtime_ns
+    mtimes = {p: p.stat().st_mtime_ns for p in (out / "candidates").rglob("result.json")}
+    assert len(mtimes) == 2
     with sqlite3.connect(out / "llm_ledger.sqlite") as db:
         calls = db.execute("SELECT COUNT(*) FROM llm_ledger").fetchone()[0]
-    run_id = archive["run_id"]
-    assert main([*argv, "--resume", run_id]) == 0
-    assert result_file.stat().st_mtime_ns == mtime  # nothing trained again
+    capsys.readouterr()
+    assert main([*real_run.argv, "--resume", real_run.run_id]) == 0
+    assert best["candidate_id"] in capsys.readouterr().out  # the archive table, rebuilt from the stored steps
+    assert {p: p.stat().st_mtime_ns for p in (out / "candidates").rglob("result.json")} == mtimes  # nothing trained
     with sqlite3.connect(out / "llm_ledger.sqlite") as db:
         assert db.execute("SELECT COUNT(*) FROM llm_ledger").fetchone()[0] == calls  # no LLM call repeated
-    assert main([*argv, "--resume", "run-nope"]) == 1
+    assert json.loads((out / "archive.json").read_text())["candidates"] == candidates
+    assert main([*real_run.argv, "--resume", "run-nope"]) == 1

@@ -54,5 +54,4 @@ def check_real_report(out: Path, run_id: str, report_dir: Path, capsys) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(2400)  # includes the shared real run's setup (MJX compiles on a busy 2-core machine)
 def test_report_of_the_suites_real_run(real_run, tmp_path, capsys):
-    out, run_id = real_run
-    check_real_report(out, run_id, tmp_path / "report", capsys)
+    check_real_report(real_run.out, real_run.run_id, tmp_path / "report", capsys)
