@@ -1,10 +1,11 @@
 """Batched training benchmarks (docs/batched-training.md). Each command prints one JSON object.
 
-round        a 16-candidate Ant round (designs x rewards) trained by the batched trainer at the
-             paper's budget on one device: wall-clock, compile, env steps/s, and the ratio of its
-             throughput to raw MJX stepping of the same worlds (width x num_envs, measured in the
-             same run), beside the sequential reference trainer (train_candidate) for a few
-             candidates, extrapolated per candidate.
+round        a 16-candidate round (designs x rewards; --task ant by default, PPO, or hopper/walker2d,
+             SAC) trained by the batched trainer at the paper's budget on one device: wall-clock,
+             compile, env steps/s (SAC: also gradient steps/s), and the ratio of its throughput to
+             raw MJX stepping of the same worlds (width x num_envs, measured in the same run), beside
+             the sequential reference trainer (train_candidate) for a few candidates, extrapolated
+             per candidate.
 parity       K = 1 batched against the reference trainer on Default/Default, several seeds: S of
              each, means, and Welch's t-test (same distribution expected, not the same numbers).
 consistency  a K-candidate batch, then some of its candidates again alone: with the round's program
@@ -21,6 +22,9 @@ Budgets are flags, so a tiny version checks that everything runs within minutes 
     python bench/batched_round.py consistency --candidates 16 --check 2 --timesteps 500000
     python bench/batched_round.py recompile --timesteps 100000
     python bench/batched_round.py round --profile smoke --candidates 3 --reference 3 --raw-steps 64   # a CPU
+    python bench/batched_round.py round --task hopper --reference 2           # SAC: 16 hoppers x 400k steps
+    python bench/batched_round.py parity --task hopper --seeds 0,1,2,3,4
+    python bench/batched_round.py consistency --task hopper --check 2 --true-k1
 """
 
 from __future__ import annotations
@@ -83,7 +87,8 @@ def _reward_sources(task, count: int) -> list[str]:
 
 
 def _stock_variant(task, ctrl_weight: float) -> str:
-    """The stock ant reward with another control-cost weight: new reward *code* for recompile checks."""
+    """The task's stock reward with another control-cost weight: new reward *code* for recompile checks
+    (every stock program ends with the same `reward = forward + healthy - ctrl` line)."""
     stock = task.stock_reward_source()
     variant = stock.replace("reward = forward + healthy - ctrl", f"reward = forward + healthy - {ctrl_weight!r} * ctrl")
     if variant == stock:
@@ -176,7 +181,7 @@ def raw_stepping(task, xmls: list[str], sources: list[str], num_envs: int, steps
 # ---- commands --------------------------------------------------------------------------------------------
 def cmd_round(args) -> dict:
     from services.trainer_worker.batched.compile_count import CompileCounter
-    from services.trainer_worker.batched.runner import PROGRAM_NAME, run_batch
+    from services.trainer_worker.batched.runner import PROGRAM_NAMES, run_batch
     from services.trainer_worker.training import configure_compilation_cache, train_candidate
     from shared.tasks import get_task
 
@@ -187,7 +192,8 @@ def cmd_round(args) -> dict:
     jobs = _round_jobs(task, args.candidates, args.rewards, overrides, root / "batched")
     hp = jobs[0].hyperparams()
     width = args.width or len(jobs)
-    report = {**_header(), "command": "round", "task": task.name, "candidates": len(jobs), "width": width,
+    program_name = PROGRAM_NAMES[hp.algorithm]
+    report = {**_header(), "command": "round", "algorithm": hp.algorithm, "task": task.name, "candidates": len(jobs), "width": width,
               "rewards": args.rewards, "hyperparameters": hp.model_dump(), "out": str(root)}
 
     if args.raw_steps > 0:
@@ -197,7 +203,8 @@ def cmd_round(args) -> dict:
 
     started = time.perf_counter()
     with CompileCounter() as counter:
-        run = run_batch(jobs, width=width, resume=False, eval_batch=args.eval_batch)
+        run = run_batch(jobs, width=width, resume=False, eval_batch=args.eval_batch,
+                        replay_limit_bytes=args.replay_limit_bytes)
     wall = time.perf_counter() - started
     per_candidate = hp.expected_env_steps()
     points = hp.num_evals
@@ -206,8 +213,8 @@ def cmd_round(args) -> dict:
     trained_worlds = sum(c.width for c in run.calls)  # padding included: padded slots compute too
     batched = {
         "wall_s": wall, "compile_s": sum(c.compile_s for c in run.calls), "run_s": run_s,
-        "program_calls": len(run.calls), "compiles": counter.compiles(PROGRAM_NAME),
-        "cache_loads": counter.cache_loads(PROGRAM_NAME),
+        "program_calls": len(run.calls), "compiles": counter.compiles(program_name),
+        "cache_loads": counter.cache_loads(program_name),
         "env_steps_per_candidate": per_candidate, "env_steps": per_candidate * len(jobs),
         "train_env_steps_per_s": per_candidate * trained_worlds / run_s,
         "eval_env_steps_per_candidate": eval_steps,
@@ -215,6 +222,13 @@ def cmd_round(args) -> dict:
         "S": [r.s for r in run.results], "S_3d": [r.s_3d for r in run.results],
         "S_mean": sum(r.s for r in run.results) / len(run.results),
     }
+    if hp.algorithm == "sac":  # SAC is update-bound: grad_updates_per_step minibatches per actor step
+        from services.trainer_worker.batched.sac import replay_buffer_bytes
+
+        actor_steps = (per_candidate - hp.prefill_env_steps) // (hp.num_envs * hp.action_repeat)
+        batched["gradient_steps_per_candidate"] = actor_steps * hp.grad_updates_per_step
+        batched["gradient_steps_per_s"] = actor_steps * hp.grad_updates_per_step * trained_worlds / run_s
+        batched["replay_bytes_per_candidate"] = replay_buffer_bytes(task.obs_size, task.action_size, hp)
     if "raw" in report:
         raw_sps = report["raw"]["env_steps_per_s"]
         batched["ratio_train_to_raw"] = batched["train_env_steps_per_s"] / raw_sps
@@ -313,7 +327,7 @@ def cmd_consistency(args) -> dict:
 
 def cmd_recompile(args) -> dict:
     from services.trainer_worker.batched.compile_count import CompileCounter
-    from services.trainer_worker.batched.runner import PROGRAM_NAME, run_batch
+    from services.trainer_worker.batched.runner import PROGRAM_NAMES, run_batch
     from services.trainer_worker.training import configure_compilation_cache
     from shared.tasks import get_task
 
@@ -336,12 +350,13 @@ def cmd_recompile(args) -> dict:
               ("round2: designs B, new seeds, same rewards", round_jobs(second, [stock, paper], 100, "r2")),
               ("round3: designs B, new reward code (same slot count)", round_jobs(second, [variant, paper], 200, "r3"))]
     rows = []
+    program_name = PROGRAM_NAMES[rounds[0][1][0].hyperparams().algorithm]
     for name, jobs in rounds:
         start = time.perf_counter()
         with CompileCounter() as counter:
             run = run_batch(jobs, resume=False)
-        rows.append({"round": name, "wall_s": time.perf_counter() - start, "compiles": counter.compiles(PROGRAM_NAME),
-                     "cache_loads": counter.cache_loads(PROGRAM_NAME), "compile_s": sum(c.compile_s for c in run.calls),
+        rows.append({"round": name, "wall_s": time.perf_counter() - start, "compiles": counter.compiles(program_name),
+                     "cache_loads": counter.cache_loads(program_name), "compile_s": sum(c.compile_s for c in run.calls),
                      "run_s": sum(c.run_s for c in run.calls), "fingerprint": run.calls[0].fingerprint[:16]})
     # A fresh process running round 2's program again: traced and lowered anew, loaded from the cache.
     start = time.perf_counter()
@@ -363,16 +378,17 @@ def cmd_fresh_round(args) -> dict:
     job.json) into --out, counting compilations."""
     jobs_root, out_root, cache_dir = args.jobs_root, args.out, args.cache_dir
     from services.trainer_worker.batched.compile_count import CompileCounter
-    from services.trainer_worker.batched.runner import PROGRAM_NAME, run_batch
+    from services.trainer_worker.batched.runner import PROGRAM_NAMES, run_batch
     from services.trainer_worker.job import TrainingJob
 
     jobs = []
     for path in sorted(Path(jobs_root).glob("*/job.json")):
         job = TrainingJob.model_validate_json(path.read_text())
         jobs.append(job.model_copy(update={"artifact_dir": str(Path(out_root) / job.candidate_id)}))
+    name = PROGRAM_NAMES[jobs[0].hyperparams().algorithm]
     with CompileCounter() as counter:
         run = run_batch(jobs, resume=False, compilation_cache_dir=cache_dir)
-    return {"compiles": counter.compiles(PROGRAM_NAME), "cache_loads": counter.cache_loads(PROGRAM_NAME),
+    return {"compiles": counter.compiles(name), "cache_loads": counter.cache_loads(name),
             "compile_s": sum(c.compile_s for c in run.calls), "fingerprint": run.calls[0].fingerprint[:16]}
 
 
@@ -381,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p, candidates: int):
-        p.add_argument("--task", default="ant")
+        p.add_argument("--task", default="ant", help="ant, half_cheetah, swimmer (PPO) or hopper, walker2d (SAC)")
         p.add_argument("--profile", default="paper", choices=["paper", "smoke"],
                        help="hyperparameter profile the overrides apply to (smoke: CPU-sized)")
         p.add_argument("--timesteps", dest="num_timesteps", type=int, default=None,
@@ -403,6 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", type=int, default=1, help="candidates trained by train_candidate (0: none)")
     p.add_argument("--raw-steps", type=int, default=500, help="env steps per world of raw stepping (0: skip)")
     p.add_argument("--eval-batch", type=int, default=None, help="evaluation runs at once (default: all)")
+    p.add_argument("--replay-limit-bytes", type=int, default=None,
+                   help="SAC: replay memory one program may hold (default: $D2C_REPLAY_LIMIT_BYTES or 4 GiB)")
     p = sub.add_parser("parity")
     common(p, 1)
     p.add_argument("--seeds", default="0,1,2,3,4")

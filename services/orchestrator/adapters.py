@@ -95,9 +95,9 @@ def with_report(job: TrainingJob, checks: SandboxRewardChecks | None) -> Trainin
 
 
 class BatchedTrainer:
-    """Trains a round's same-task PPO candidates together in one compiled program
-    (services/trainer_worker/batched); SAC tasks and mixed batches fall back to one by one inside
-    `train_batch`. A batch the batched path cannot take is trained one by one by `LocalTrainer`."""
+    """Trains a round's same-task candidates together in one compiled program per task
+    (services/trainer_worker/batched: PPO for ant, half_cheetah, swimmer; SAC for hopper, walker2d).
+    A batch the batched path cannot take is trained one by one by `LocalTrainer`."""
 
     def __init__(self, progress: Callable | None = None, checks: SandboxRewardChecks | None = None,
                  width: int | None = None):

@@ -67,9 +67,11 @@ class PolicyEvaluator:
         self.episode_length = episode_length
         self.action_repeat = action_repeat
         self.policy_steps = episode_length // action_repeat
-        self._run = jax.jit(self._build(make_policy))
+        self._run = jax.jit(self.build(make_policy))
 
-    def _build(self, make_policy: MakePolicy):
+    def build(self, make_policy: MakePolicy):
+        """The protocol's pure `run(params, key, deterministic) -> (sums, length, fell, start_xy, end_xy, qpos,
+        counted)`, uncompiled: this evaluator jits it, the batched trainers trace it inside their programs."""
         env, repeat, steps = self.env, self.action_repeat, self.policy_steps
 
         def episode(params, key, deterministic):

@@ -62,6 +62,21 @@ class TimingInfo(BaseModel):
     steps_per_second: float = Field(description="actual training env steps / train_time_s (compile included)")
     brax_steps_per_second: float | None = Field(
         default=None, description="brax's own training/sps of the last epoch (compile excluded)")
+    # Batched training (services/trainer_worker/batched): one program trains several candidates, so the
+    # per-candidate figures above count the whole shared program time; these say what the batch cost.
+    # Null for train_candidate, where brax compiles inside its own train().
+    compile_s: float | None = Field(
+        default=None, description="seconds this program call spent lowering and compiling (0: the program was "
+                                  "cached), shared by the batch")
+    batch_width: int | None = Field(default=None, description="candidates the program trained at once, padding "
+                                                              "included")
+    batch_candidates: int | None = Field(default=None, description="real candidates of the program call")
+    batch_wall_time_s: float | None = Field(
+        default=None, description="seconds from train_batch's start until this program call returned (checks, "
+                                  "stacking, compilation, training and evaluation), shared by the batch")
+    batch_steps_per_second: float | None = Field(
+        default=None, description="training env steps of all real candidates of the call / (compile_s + the "
+                                  "program's run seconds): the batch's throughput")
 
 
 class PolicyInfo(BaseModel):

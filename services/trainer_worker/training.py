@@ -235,7 +235,7 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
                              network=policy_io.network_config(hp.algorithm))
     artifacts.atomic_write_bytes(directory / artifacts.POLICY, policy_io.policy_bytes(params))
     artifacts.atomic_write_json(directory / artifacts.CURVE, [p.model_dump() for p in recorder.curve])
-    artifacts.atomic_write_bytes(directory / artifacts.ROLLOUT, _rollout_npz(task.name, env, hp, deterministic))
+    artifacts.atomic_write_bytes(directory / artifacts.ROLLOUT, rollout_npz(task.name, env, hp, deterministic))
 
     head = summaries["stochastic"]
     result = CandidateResult(
@@ -259,8 +259,9 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
     return result
 
 
-def _rollout_npz(task_name: str, env: CoDesignEnv, hp, batch: evaluation.EpisodeBatch) -> bytes:
-    """One deterministic episode for viewers: qpos after reset and after every policy step."""
+def rollout_npz(task_name: str, env: CoDesignEnv, hp, batch: evaluation.EpisodeBatch) -> bytes:
+    """rollout.npz (both trainers write it): one deterministic episode for viewers, qpos after reset and after
+    every policy step. `env` gives the step time only (dt × action_repeat), so any design of the task serves."""
     buffer = io.BytesIO()
     np.savez_compressed(buffer, qpos=batch.first_qpos, counted=batch.first_counted,
                         dt=np.float64(env.dt * hp.action_repeat), task=np.str_(task_name),

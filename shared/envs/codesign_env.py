@@ -47,6 +47,24 @@ class CoDesignEnv(PipelineEnv):
                     **kwargs) -> CoDesignEnv:
         return cls(task, task.design_space.to_xml(params), reward_fn, **kwargs)
 
+    def with_model(self, sys, init_q: jax.Array | None = None, reward_fn: Callable | None = None) -> CoDesignEnv:
+        """A shallow copy of this env with another compiled model (a Brax `System`, possibly traced, e.g. one
+        candidate's slice of a stacked batch), initial pose and reward function; None keeps this env's.
+
+        Physics, observation, metrics and termination stay this env's; `xml` still describes the original
+        design. This is how the batched trainers give each candidate its own design and reward inside one
+        traced program (the technique of Brax's DomainRandomizationVmapWrapper).
+        """
+        import copy
+
+        env = copy.copy(self)
+        env.sys = sys
+        if init_q is not None:
+            env._init_q = init_q
+        if reward_fn is not None:
+            env._reward_fn = reward_fn
+        return env
+
     # ---- Brax API ---------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
         rng_q, rng_qd = jax.random.split(rng)

@@ -61,6 +61,20 @@ def test_initial_pose_is_the_environments_start(ant, ant_designs):
                                       np.asarray(CoDesignEnv(ant, xml)._init_q))
 
 
+def test_with_model_is_a_copy_with_another_design_and_reward(ant, ant_designs, reward_sources):
+    template = template_env("ant")
+    sys = load_system(ant.design_space.to_xml(ant_designs[1]))
+    reward_fn = compile_reward(reward_sources["paper"])
+    before = (template.sys, template._init_q, template._reward_fn)
+    env = template.with_model(sys, initial_pose(sys), reward_fn)
+    assert env is not template and env.sys is sys and env._reward_fn is reward_fn
+    np.testing.assert_array_equal(np.asarray(env._init_q), np.asarray(initial_pose(sys)))
+    assert (template.sys, template._init_q, template._reward_fn) == before  # the template is untouched
+    assert env.task is template.task and env.dt == template.dt and env.action_size == template.action_size
+    kept = template.with_model(sys)  # None keeps the env's own pose and reward
+    assert kept.sys is sys and kept._init_q is template._init_q and kept._reward_fn is template._reward_fn
+
+
 @pytest.mark.slow
 def test_stacked_step_equals_each_design_in_its_own_environment(ant, ant_designs, reward_sources):
     """Two designs with two reward programs, stepped under vmap through one candidate view (4 episodes

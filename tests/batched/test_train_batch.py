@@ -53,6 +53,10 @@ def test_results_and_artifacts_have_the_reference_layout(first_batch, ant, rewar
         assert result.s == result.evaluation["stochastic"].s > 0 and np.isfinite(result.s_3d)
         assert result.evaluation["deterministic"].deterministic and result.evaluation["stochastic"].episodes == 16
         assert result.device["trainer"] == "batched_ppo" and result.device["batch_width"] == 3
+        call = first_batch["run"].calls[0]  # the batch's shared costs (docs/training.md, timing)
+        assert (result.timing.batch_width, result.timing.batch_candidates) == (3, 3)
+        assert result.timing.compile_s == call.compile_s and result.timing.brax_steps_per_second is None
+        assert result.timing.batch_steps_per_second == pytest.approx(3 * 2048 / (call.compile_s + call.run_s))
         own = STOCK_KEYS if job.reward_source == reward_sources["stock"] else PAPER_KEYS
         for summary in result.evaluation.values():  # a candidate reports its own program's components only
             assert set(summary.reward_components) == own
@@ -70,21 +74,23 @@ def test_results_and_artifacts_have_the_reference_layout(first_batch, ant, rewar
         assert action.shape == (ant.action_size,) and np.all(np.abs(action) <= 1.0)
 
 
-def test_each_candidate_equals_its_own_k1_run(first_batch, make_jobs, tmp_path, reward_sources):
+def test_each_candidate_equals_its_own_k1_run(first_batch, make_jobs, tmp_path, reward_sources,
+                                              assert_same_training):
     """K = 3 against three K = 1 runs with the same seeds. A K = 1 run uses the round's program (same
     width, padded; same reward table), so the comparison is exact; a program of another width rounds
     differently and the chaos of training makes that a different sample (docs/batched-training.md)."""
     round_rewards = [reward_sources["stock"], reward_sources["paper"]]
     with CompileCounter() as counter:
-        singles = []
+        singles, folders = [], []
         for job in first_batch["jobs"]:
             alone = job.model_copy(update={"artifact_dir": str(tmp_path / job.candidate_id)})
             singles.append(train_batch([alone], width=3, reward_sources=round_rewards)[0])
+            folders.append(alone.artifact_dir)
     assert counter.compiles(PROGRAM_NAME) == counter.cache_loads(PROGRAM_NAME) == 0
-    for batched, single in zip(first_batch["run"].results, singles, strict=True):
+    for job, batched, single, folder in zip(first_batch["jobs"], first_batch["run"].results, singles, folders,
+                                            strict=True):
         assert single.s == pytest.approx(batched.s, rel=1e-4)
-        assert single.s == batched.s and single.s_3d == batched.s_3d  # in fact bitwise
-        assert single.evaluation == batched.evaluation
+        assert_same_training(single, batched, folder, job.artifact_dir)  # in fact bitwise
 
 
 def test_new_designs_and_seeds_reuse_the_compiled_program(first_batch, make_jobs, tmp_path, ant_designs):

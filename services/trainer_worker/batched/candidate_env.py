@@ -1,19 +1,16 @@
 """One candidate's environment inside the traced trainer: the task's CoDesignEnv with traced inputs.
 
 `CoDesignEnv` holds three design- or reward-specific values: `sys` (the compiled model, which Brax's
-`pipeline_init`/`pipeline_step` read), `_init_q` (the design's initial pose) and `_reward_fn`. Inside
-the vmapped trainer each candidate gets a shallow copy of the task's template environment whose
-three values are that candidate's traced slice (the technique of Brax's own
-`DomainRandomizationVmapWrapper`), so physics, observation, metrics and termination are exactly
-CoDesignEnv's, and nothing design- or seed-specific is a compile-time constant.
-
-CoDesignEnv does not offer this as public API; tests/batched/test_stacking.py pins the behaviour
-(the view of each design steps exactly like that design's own CoDesignEnv).
+`pipeline_init`/`pipeline_step` read), the design's initial pose and the reward function. Inside the
+vmapped trainer each candidate gets `template.with_model(sys, init_q, reward_fn)`: a shallow copy of
+the task's template environment whose three values are that candidate's traced slice, so physics,
+observation, metrics and termination are exactly CoDesignEnv's, and nothing design- or
+seed-specific is a compile-time constant. tests/batched/test_stacking.py pins the behaviour (the
+view of each design steps exactly like that design's own CoDesignEnv).
 """
 
 from __future__ import annotations
 
-import copy
 from functools import cache
 
 import jax
@@ -31,8 +28,4 @@ def template_env(task_name: str) -> CoDesignEnv:
 
 def candidate_env(template: CoDesignEnv, sys, init_q: jax.Array, reward_fn) -> CoDesignEnv:
     """`template` with another (typically traced) model, initial pose and reward function."""
-    env = copy.copy(template)
-    env.sys = sys
-    env._init_q = init_q
-    env._reward_fn = reward_fn
-    return env
+    return template.with_model(sys, init_q, reward_fn)

@@ -27,11 +27,14 @@ import jax
 import jax.numpy as jp
 import optax
 
-from services.trainer_worker import brax_compat, evaluation
+from services.trainer_worker import brax_compat
 from services.trainer_worker.batched.candidate_env import candidate_env
+from services.trainer_worker.batched.evaluate import EvaluationRuns, evaluation_program, evaluation_runs
 from services.trainer_worker.batched.reward_dispatch import RewardTable
 from services.trainer_worker.hyperparams import PPOHyperparams
 from shared.envs.codesign_env import CoDesignEnv
+
+__all__ = ["CandidateInputs", "EvaluationRuns", "PPOOutputs", "PPOProgram", "evaluation_program"]
 
 
 class CandidateInputs(NamedTuple):
@@ -41,18 +44,6 @@ class CandidateInputs(NamedTuple):
     init_q: jax.Array  # (nq,) initial pose
     reward_index: jax.Array  # () int32: slot of the candidate's reward program in the RewardTable
     seed: jax.Array  # () int32: the job's seed
-
-
-class EvaluationRuns(NamedTuple):
-    """Evaluation episodes (evaluation.PolicyEvaluator's outputs), one leading entry per run."""
-
-    sums: dict[str, jax.Array]  # (runs, episodes) per metric
-    length: jax.Array
-    fell: jax.Array
-    start_xy: jax.Array
-    end_xy: jax.Array
-    first_qpos: jax.Array  # (runs, T + 1, nq)
-    first_counted: jax.Array  # (runs, T + 1)
 
 
 class PPOOutputs(NamedTuple):
@@ -229,37 +220,6 @@ class PPOProgram:
         first = jax.tree_util.tree_map(jp.asarray, (ts["normalizer"], ts["params"].policy))
         (ts, _, _), (snapshots, losses) = jax.lax.scan(epoch, (ts, env_state, keys["local"]), (), length=self.epochs)
 
-        evaluations = self._evaluate(env, make_policy, inputs.seed, first, snapshots)
+        evaluations = evaluation_runs(env, make_policy, hp, inputs.seed, first, snapshots, self.eval_batch)
         return PPOOutputs(normalizer=ts["normalizer"], policy=ts["params"].policy, value=ts["params"].value,
                           env_steps=ts["env_steps"], evaluations=evaluations, losses=losses)
-
-    def _evaluate(self, env, make_policy, seed, first, snapshots) -> EvaluationRuns:
-        """Every evaluation run of the protocol, from parameter snapshots: the curve (step 0 and after
-        each epoch, stochastic, keys KEY_CURVE/i) and the final stochastic and deterministic runs."""
-        hp = self.hp
-        final = jax.tree_util.tree_map(lambda x: x[-1], snapshots)
-        params = jax.tree_util.tree_map(lambda a, s, f: jp.concatenate([a[None], s, f[None], f[None]]),
-                                        first, snapshots, final)
-        keys = [evaluation.evaluation_key(seed, evaluation.KEY_CURVE, i) for i in range(self.curve_points)]
-        keys += [evaluation.evaluation_key(seed, evaluation.KEY_STOCHASTIC),
-                 evaluation.evaluation_key(seed, evaluation.KEY_DETERMINISTIC)]
-        deterministic = jp.array([False] * (self.curve_points + 1) + [True])
-        run = evaluation_program(env, make_policy, hp)
-
-        def one(args):
-            p, k, det = args
-            return run(p, k, det)
-
-        xs = (params, jp.stack(keys), deterministic)
-        # All runs in parallel by default (one batch of runs × episodes worlds); eval_batch bounds memory.
-        out = jax.vmap(one)(xs) if self.eval_batch is None else jax.lax.map(one, xs, batch_size=self.eval_batch)
-        sums, length, fell, start_xy, end_xy, qpos, counted = out
-        return EvaluationRuns(sums=sums, length=length, fell=fell, start_xy=start_xy, end_xy=end_xy,
-                              first_qpos=qpos, first_counted=counted)
-
-
-def evaluation_program(env: CoDesignEnv, make_policy, hp: PPOHyperparams):
-    """`run(params, key, deterministic)` of the evaluation protocol (services.trainer_worker.evaluation),
-    as a pure function to trace inside the trainer: PolicyEvaluator's own program, uncompiled."""
-    evaluator = evaluation.PolicyEvaluator(env, make_policy, hp.eval_episodes, hp.episode_length, hp.action_repeat)
-    return evaluator._build(make_policy)

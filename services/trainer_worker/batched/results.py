@@ -15,13 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from services.trainer_worker import artifacts, evaluation, policy_io, training
-from services.trainer_worker.batched.ppo import EvaluationRuns, PPOOutputs
+from services.trainer_worker.batched.evaluate import EvaluationRuns
 from services.trainer_worker.job import TrainingJob
 from services.trainer_worker.result import CandidateResult, CurvePoint, PolicyInfo, StepCounts, TimingInfo
 from services.trainer_worker.reward_loading import LoadedReward
 from shared.envs.codesign_env import SCORE_2D
 
-TRAINER_NAME = "batched_ppo"
+TRAINER_NAMES = {"ppo": "batched_ppo", "sac": "batched_sac"}  # result.device["trainer"]
+TRAINER_NAME = TRAINER_NAMES["ppo"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,15 @@ class BatchTiming:
     width: int  # candidates the program trains at once (padding included)
     candidates: int  # real candidates in the call
     fingerprint: str = ""  # the program's (runner.fingerprint): equal fingerprints, one compilation
+    algorithm: str = "ppo"
+    ended: float = 0.0  # time.perf_counter() when the program's outputs were on the host
+    env_steps: int = 0  # training env steps of the call's real candidates, all together
+
+    @property
+    def steps_per_second(self) -> float:
+        """The call's throughput: its candidates' training env steps per second of compilation and run."""
+        seconds = self.compile_s + self.run_s
+        return self.env_steps / seconds if seconds > 0 else 0.0
 
 
 def write_inputs(p: PreparedJob) -> None:
@@ -71,9 +81,11 @@ def env_steps(counter) -> int:
     return (int(np.asarray(counter.hi)) << 32) | int(np.asarray(counter.lo))
 
 
-def write_result(p: PreparedJob, out: PPOOutputs, *, curve_steps: list[int], reward_keys: tuple[str, ...],
+def write_result(p: PreparedJob, out, *, curve_steps: list[int], reward_keys: tuple[str, ...],
                  template_env, timing: BatchTiming) -> CandidateResult:
-    """Write policy, curve, rollout and (last) result.json of one candidate; `out` is its host-side slice."""
+    """Write policy, curve, rollout and (last) result.json of one candidate; `out` is its host-side slice of
+    the program's outputs (ppo.PPOOutputs or sac.SACOutputs: both carry normalizer, policy, env_steps and
+    evaluations)."""
     hp, task, job = p.hp, p.task, p.job
     runs = out.evaluations
     points = len(curve_steps)
@@ -97,26 +109,29 @@ def write_result(p: PreparedJob, out: PPOOutputs, *, curve_steps: list[int], rew
         summaries[name] = summary.model_copy(update={"reward_components": own})
 
     directory = Path(job.artifact_dir)
-    policy_info = PolicyInfo(file=artifacts.POLICY, algorithm="ppo", observation_size=task.obs_size,
+    policy_info = PolicyInfo(file=artifacts.POLICY, algorithm=hp.algorithm, observation_size=task.obs_size,
                              action_size=task.action_size, normalize_observations=hp.normalize_observations,
-                             network=policy_io.network_config("ppo"))
+                             network=policy_io.network_config(hp.algorithm))
     artifacts.atomic_write_bytes(directory / artifacts.POLICY, policy_io.policy_bytes((out.normalizer, out.policy)))
     artifacts.atomic_write_json(directory / artifacts.CURVE, [c.model_dump() for c in curve])
     artifacts.atomic_write_bytes(directory / artifacts.ROLLOUT,
-                                 training._rollout_npz(task.name, template_env, hp, deterministic))
+                                 training.rollout_npz(task.name, template_env, hp, deterministic))
     head = summaries["stochastic"]
-    device = {**training.device_info(), "trainer": TRAINER_NAME, "batch_width": timing.width,
+    device = {**training.device_info(), "trainer": TRAINER_NAMES[hp.algorithm], "batch_width": timing.width,
               "batch_candidates": timing.candidates}
     result = CandidateResult(
         candidate_id=job.candidate_id, task=task.name, fingerprint=p.fingerprint, seed=job.seed, params=job.params,
         xml_sha256=hashlib.sha256(p.xml.encode()).hexdigest(), reward_sha256=p.reward.sha256,
-        reward_is_stock=p.reward.is_stock, reward_loaded_as=p.reward.how, algorithm="ppo",
+        reward_is_stock=p.reward.is_stock, reward_loaded_as=p.reward.how, algorithm=hp.algorithm,
         budget_profile=job.budget.profile, overrides=dict(job.budget.overrides), hyperparameters=hp.model_dump(),
         steps=StepCounts(requested=hp.num_timesteps, actual=steps, expected=hp.expected_env_steps()),
         s=head.s, s_std=head.s_std, s_3d=head.s_3d, s_3d_std=head.s_3d_std, evaluation=summaries,
         timing=TimingInfo(wall_time_s=time.perf_counter() - timing.started, train_time_s=train_time, eval_time_s=0.0,
                           steps_per_second=steps / train_time if train_time > 0 else 0.0,
-                          brax_steps_per_second=None),
+                          brax_steps_per_second=None, compile_s=timing.compile_s, batch_width=timing.width,
+                          batch_candidates=timing.candidates,
+                          batch_wall_time_s=(timing.ended - timing.started) if timing.ended else None,
+                          batch_steps_per_second=timing.steps_per_second if timing.env_steps else None),
         policy=policy_info,
         artifacts={"result": artifacts.RESULT, "job": artifacts.JOB, "policy": artifacts.POLICY,
                    "curve": artifacts.CURVE, "rollout": artifacts.ROLLOUT, "design": artifacts.DESIGN,

@@ -6,10 +6,11 @@ the same inputs (TrainingJob), outputs (CandidateResult) and artifact layout. Or
 1. check every job (task, budget, design, reward, and that the design's compiled model has the
    task's structure); any refusal raises BatchRejected before anything is trained or written;
 2. return completed results of jobs already done (`resume`), group the rest by (task, budget);
-3. PPO groups train in chunks of `width` candidates, padded to `width` with copies of the chunk's
-   first candidate (their outputs are discarded): one compiled program per (task, budget, width,
-   reward table), cached in this process and in JAX's persistent compilation cache; SAC groups
-   train one by one with `train_candidate` (no batched SAC yet);
+3. each group (PPO: ppo.py; SAC: sac.py) trains in chunks of `width` candidates, padded to `width`
+   with copies of the chunk's first candidate (their outputs are discarded): one compiled program
+   per (task, budget, width, reward table), cached in this process and in JAX's persistent
+   compilation cache; a SAC program whose replay buffers (one per candidate) would exceed the
+   replay memory limit is refused before anything trains;
 4. each candidate's artifacts are written as train_candidate writes them, result.json last.
 
 What is traced (may change without recompiling) and what is compiled in: docs/batched-training.md.
@@ -34,8 +35,15 @@ import numpy as np
 from services.trainer_worker import artifacts, brax_compat, training
 from services.trainer_worker.batched.candidate_env import template_env
 from services.trainer_worker.batched.ppo import CandidateInputs, PPOOutputs, PPOProgram
-from services.trainer_worker.batched.results import BatchTiming, PreparedJob, write_inputs, write_result
+from services.trainer_worker.batched.results import (
+    BatchTiming,
+    PreparedJob,
+    env_steps,
+    write_inputs,
+    write_result,
+)
 from services.trainer_worker.batched.reward_dispatch import RewardTable, component_keys, slot_of
+from services.trainer_worker.batched.sac import SACOutputs, SACProgram, replay_buffer_bytes
 from services.trainer_worker.batched.stacking import (
     StructureMismatch,
     common_structure,
@@ -45,13 +53,25 @@ from services.trainer_worker.batched.stacking import (
     take,
 )
 from services.trainer_worker.errors import CandidateRejected
-from services.trainer_worker.hyperparams import PPOHyperparams
+from services.trainer_worker.hyperparams import Hyperparams, SACHyperparams
 from services.trainer_worker.job import TrainingJob
 from services.trainer_worker.result import CandidateResult
 from services.trainer_worker.reward_loading import LoadedReward, load_reward
 from shared.tasks import get_task
 
-PROGRAM_NAME = "batched_ppo_train"  # the jitted function's name, as compile events report it
+# The jitted functions' names, as compile events report them (compile_count.CompileCounter).
+PROGRAM_NAME = "batched_ppo_train"
+SAC_PROGRAM_NAME = "batched_sac_train"
+PROGRAM_NAMES = {"ppo": PROGRAM_NAME, "sac": SAC_PROGRAM_NAME}
+
+# Replay memory a SAC program may hold (width × one candidate's buffer), unless the caller or
+# $D2C_REPLAY_LIMIT_BYTES says otherwise. The paper's budgets need 5.6 MB (hopper) and 11.3 MB
+# (walker2d) per candidate, 180 MB for 16 walkers; the limit catches overrides such as a
+# max_replay_size of millions before they fail inside XLA's allocator.
+DEFAULT_REPLAY_LIMIT_BYTES = 4 * 2**30
+REPLAY_LIMIT_ENV = "D2C_REPLAY_LIMIT_BYTES"
+
+Outputs = PPOOutputs | SACOutputs
 
 
 class BatchRejected(ValueError):
@@ -86,16 +106,21 @@ def prepare_job(job: TrainingJob) -> PreparedJob:
     """The checked inputs of one job, or CandidateRejected naming what is wrong."""
     task, hp, xml, reward = training.prepare_inputs(job)
     component_keys(task, reward.fn)  # the reward traces with the task's shapes (else CandidateRejected)
-    if hp.algorithm == "ppo":
-        try:
-            common_structure([load_system(xml)], template_env(task.name).sys)
-        except StructureMismatch as exc:
-            raise CandidateRejected("design", str(exc).replace("design 0", "the design", 1)) from None
+    try:
+        common_structure([load_system(xml)], template_env(task.name).sys)
+    except StructureMismatch as exc:
+        raise CandidateRejected("design", str(exc).replace("design 0", "the design", 1)) from None
     return PreparedJob(job=job, task=task, hp=hp, xml=xml, reward=reward, fingerprint=job.fingerprint())
 
 
-def check_batch(jobs: Sequence[TrainingJob]) -> tuple[list[PreparedJob], dict[str, CandidateRejected]]:
-    """(prepared jobs, {candidate_id: why rejected}) without training anything."""
+def check_batch(jobs: Sequence[TrainingJob], *, width: int | None = None,
+                replay_limit_bytes: int | None = None) -> tuple[list[PreparedJob], dict[str, CandidateRejected]]:
+    """(prepared jobs, {candidate_id: why rejected}) without training anything.
+
+    Besides each job's own checks, the jobs of a SAC group are rejected ("hyperparameters") when
+    the replay buffers of one program (`width`, default the group's size, × one candidate's buffer)
+    exceed `replay_limit_bytes` (default $D2C_REPLAY_LIMIT_BYTES or DEFAULT_REPLAY_LIMIT_BYTES).
+    """
     _check_unique(jobs)
     prepared, rejected = [], {}
     for job in jobs:
@@ -103,7 +128,52 @@ def check_batch(jobs: Sequence[TrainingJob]) -> tuple[list[PreparedJob], dict[st
             prepared.append(prepare_job(job))
         except CandidateRejected as exc:
             rejected[job.candidate_id] = exc
+    limit = replay_limit(replay_limit_bytes)
+    for (task_name, hp), group in groups_of(prepared).items():
+        why = replay_memory_refusal(task_name, hp, width or len(group), limit)
+        if why is not None:
+            rejected.update({p.job.candidate_id: CandidateRejected("hyperparameters", why) for p in group})
+    prepared = [p for p in prepared if p.job.candidate_id not in rejected]
     return prepared, rejected
+
+
+def groups_of(prepared: Sequence[PreparedJob]) -> dict[tuple[str, Any], list[PreparedJob]]:
+    """Jobs that can share a program: same task, same resolved hyperparameters (in job order)."""
+    groups: dict[tuple[str, Any], list[PreparedJob]] = {}
+    for p in prepared:
+        groups.setdefault((p.task.name, p.hp), []).append(p)
+    return groups
+
+
+def replay_limit(value: int | None = None) -> int:
+    """The replay memory limit in bytes: `value`, else $D2C_REPLAY_LIMIT_BYTES, else the default."""
+    if value is None:
+        raw = os.environ.get(REPLAY_LIMIT_ENV)
+        if raw is None or not raw.strip():
+            return DEFAULT_REPLAY_LIMIT_BYTES
+        try:
+            value = int(raw)
+        except ValueError:
+            raise ValueError(f"${REPLAY_LIMIT_ENV} = {raw!r} must be a whole number of bytes") from None
+    if value < 1:
+        raise ValueError(f"the replay memory limit must be a positive number of bytes, got {value}")
+    return value
+
+
+def replay_memory_refusal(task_name: str, hp: Hyperparams, width: int, limit: int) -> str | None:
+    """Why a program of `width` SAC candidates would hold too much replay memory (None: it fits, or PPO)."""
+    if not isinstance(hp, SACHyperparams):
+        return None
+    task = get_task(task_name)
+    per_candidate = replay_buffer_bytes(task.obs_size, task.action_size, hp)
+    total = width * per_candidate
+    if total <= limit:
+        return None
+    row = per_candidate // hp.max_replay_size
+    return (f"{task_name}: the replay buffers of one program, {width} candidates x {per_candidate:,} bytes "
+            f"(max_replay_size {hp.max_replay_size:,} x {row} bytes per transition) = {total:,} bytes, exceed the "
+            f"replay memory limit of {limit:,} bytes (replay_limit_bytes or ${REPLAY_LIMIT_ENV}); train fewer "
+            f"candidates per program (width <= {max(limit // per_candidate, 0)}) or lower max_replay_size")
 
 
 def _check_unique(jobs: Sequence[TrainingJob]) -> None:
@@ -120,7 +190,7 @@ def _check_unique(jobs: Sequence[TrainingJob]) -> None:
 @dataclass(frozen=True)
 class ProgramKey:
     task: str
-    hp: PPOHyperparams
+    hp: Hyperparams
     reward_shas: tuple[str, ...]
     width: int
     eval_batch: int | None
@@ -130,7 +200,7 @@ class ProgramKey:
 @dataclass
 class CompiledProgram:
     key: ProgramKey
-    program: PPOProgram
+    program: PPOProgram | SACProgram
     table: RewardTable
     executable: Any
     compile_s: float
@@ -150,7 +220,7 @@ def clear_program_cache() -> None:
     _PROGRAMS.clear()
 
 
-def compiled_program(task_name: str, hp: PPOHyperparams, table: RewardTable, inputs: CandidateInputs,
+def compiled_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: CandidateInputs,
                      eval_batch: int | None = None) -> tuple[CompiledProgram, float]:
     """The executable training `inputs`' width of candidates, and the seconds this call spent compiling it."""
     width = int(np.shape(inputs.seed)[0])
@@ -167,9 +237,16 @@ def compiled_program(task_name: str, hp: PPOHyperparams, table: RewardTable, inp
     return _PROGRAMS[key], compile_s
 
 
-def lower_program(task_name: str, hp: PPOHyperparams, table: RewardTable, inputs: CandidateInputs,
+def make_program(task_name: str, hp: Hyperparams, table: RewardTable,
+                 eval_batch: int | None = None) -> PPOProgram | SACProgram:
+    """The pure training function of the task's algorithm (PPO or SAC, as the hyperparameters say)."""
+    program_type = PPOProgram if hp.algorithm == "ppo" else SACProgram
+    return program_type(template_env(task_name), hp, table, eval_batch=eval_batch)
+
+
+def lower_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: CandidateInputs,
                   eval_batch: int | None = None):
-    """(PPOProgram, jax Lowered) of the batched trainer for these inputs' shapes (traced, not compiled).
+    """(program, jax Lowered) of the batched trainer for these inputs' shapes (traced, not compiled).
 
     JAX's in-process trace caches are cleared first: lowered from warm caches, the same program
     comes out as a different module (nested functions deduplicated differently; measured with
@@ -178,12 +255,17 @@ def lower_program(task_name: str, hp: PPOHyperparams, table: RewardTable, inputs
     jitted functions of the process are traced again on their next call.
     """
     jax.clear_caches()
-    program = PPOProgram(template_env(task_name), hp, table, eval_batch=eval_batch)
+    program = make_program(task_name, hp, table, eval_batch)
 
+    # Two named functions, so that compile events tell the programs apart (PROGRAM_NAMES).
     def batched_ppo_train(inputs: CandidateInputs):
         return jax.vmap(program.train)(inputs)
 
-    return program, jax.jit(batched_ppo_train).lower(inputs)
+    def batched_sac_train(inputs: CandidateInputs):
+        return jax.vmap(program.train)(inputs)
+
+    function = batched_ppo_train if hp.algorithm == "ppo" else batched_sac_train
+    return program, jax.jit(function).lower(inputs)
 
 
 def fingerprint(lowered) -> str:
@@ -243,7 +325,7 @@ def _emit(progress, p: PreparedJob, phase: str, steps: int, started: float) -> N
                                         total_steps=p.hp.expected_env_steps(), elapsed_s=time.perf_counter() - started))
 
 
-def divergence(out: PPOOutputs) -> str | None:
+def divergence(out: Outputs) -> str | None:
     """What is non-finite in one candidate's host-side outputs (None: all finite)."""
     if not all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves((out.normalizer, out.policy))):
         return "training diverged: non-finite policy or normaliser parameters"
@@ -253,8 +335,8 @@ def divergence(out: PPOOutputs) -> str | None:
     return None
 
 
-def _train_ppo_chunk(chunk: list[PreparedJob], table: RewardTable, width: int, eval_batch: int | None,
-                     progress, started: float) -> tuple[list[CandidateResult | None], dict[str, str], BatchTiming]:
+def _train_chunk(chunk: list[PreparedJob], table: RewardTable, width: int, eval_batch: int | None,
+                 progress, started: float) -> tuple[list[CandidateResult | None], dict[str, str], BatchTiming]:
     task, hp = chunk[0].task, chunk[0].hp
     inputs = batch_inputs(chunk, table, width)
     for p in chunk:
@@ -265,8 +347,11 @@ def _train_ppo_chunk(chunk: list[PreparedJob], table: RewardTable, width: int, e
         _emit(progress, p, "training", 0, started)
     run_start = time.perf_counter()
     outputs = jax.device_get(jax.block_until_ready(compiled.executable(inputs)))
-    timing = BatchTiming(started=started, compile_s=compile_s, run_s=time.perf_counter() - run_start,
-                         width=width, candidates=len(chunk), fingerprint=compiled.fingerprint)
+    ended = time.perf_counter()
+    timing = BatchTiming(started=started, compile_s=compile_s, run_s=ended - run_start,
+                         width=width, candidates=len(chunk), fingerprint=compiled.fingerprint,
+                         algorithm=hp.algorithm, ended=ended,
+                         env_steps=sum(env_steps(take(outputs, i).env_steps) for i in range(len(chunk))))
     results: list[CandidateResult | None] = []
     diverged: dict[str, str] = {}
     for i, p in enumerate(chunk):
@@ -287,15 +372,16 @@ def _train_ppo_chunk(chunk: list[PreparedJob], table: RewardTable, width: int, e
 
 def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
               width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
-              compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None) -> BatchRun:
+              compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
+              replay_limit_bytes: int | None = None) -> BatchRun:
     """train_batch, also returning each program call's timing."""
     started = time.perf_counter()
-    prepared, rejected = check_batch(jobs)
+    if width is not None and width < 1:
+        raise ValueError(f"width must be a positive number of candidates, got {width}")
+    prepared, rejected = check_batch(jobs, width=width, replay_limit_bytes=replay_limit_bytes)
     if rejected:
         accepted = [p.job for p in prepared]
         raise BatchRejected(rejected, accepted)
-    if width is not None and width < 1:
-        raise ValueError(f"width must be a positive number of candidates, got {width}")
     by_id: dict[str, CandidateResult | None] = {}
     diverged: dict[str, str] = {}
     todo: list[PreparedJob] = []
@@ -305,25 +391,18 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
             by_id[p.job.candidate_id] = done
         else:
             todo.append(p)
-    groups: dict[tuple[str, Any], list[PreparedJob]] = {}
-    for p in todo:
-        groups.setdefault((p.task.name, p.hp), []).append(p)
+    groups = groups_of(todo)
 
     calls: list[BatchTiming] = []
     if groups:
         training.configure_compilation_cache(compilation_cache_dir)
         brax_compat.install()
-    for (task_name, hp), group in groups.items():
-        if hp.algorithm != "ppo":  # no batched SAC yet: one by one, exactly as train_candidate trains
-            for p in group:
-                by_id[p.job.candidate_id] = training.train_candidate(
-                    p.job, progress, resume=resume, compilation_cache_dir=compilation_cache_dir)
-            continue
+    for (task_name, _), group in groups.items():
         table = reward_table(get_task(task_name), group, reward_sources)
         w = width or len(group)
         for start in range(0, len(group), w):
             chunk = group[start:start + w]
-            results, failed, timing = _train_ppo_chunk(chunk, table, w, eval_batch, progress, started)
+            results, failed, timing = _train_chunk(chunk, table, w, eval_batch, progress, started)
             calls.append(timing)
             diverged.update(failed)
             by_id.update({p.job.candidate_id: r for p, r in zip(chunk, results, strict=True)})
@@ -335,18 +414,21 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
 
 def train_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
                 width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
-                compilation_cache_dir: str | os.PathLike | None = None,
-                eval_batch: int | None = None) -> list[CandidateResult]:
-    """Train and evaluate `jobs` (same-task PPO jobs train together); results in job order.
+                compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
+                replay_limit_bytes: int | None = None) -> list[CandidateResult]:
+    """Train and evaluate `jobs` (same-task jobs with the same budget train together, PPO or SAC); results in
+    job order.
 
     `width`: candidates per compiled program (default: the group's size). Keep it fixed across
     rounds (e.g. 16) so that every round of a task reuses one executable; smaller chunks are padded.
     `reward_sources`: the reward programs that make up the program's reward table (default: the
     jobs' distinct rewards); give the round's full set to train a subset with the very program of
     the full round (bitwise-equal results). `eval_batch`: evaluation runs done at once (default:
-    all in parallel; lower it to bound GPU memory). Raises BatchRejected (nothing trained) when a
-    job is unusable, TrainingDiverged (the others written, their results attached) when some
-    candidates trained to non-finite values.
+    all in parallel; lower it to bound GPU memory). `replay_limit_bytes`: the replay memory one SAC
+    program may hold (check_batch). Raises BatchRejected (nothing trained) when a job is unusable,
+    TrainingDiverged (the others written, their results attached) when some candidates trained to
+    non-finite values.
     """
     return run_batch(jobs, progress, width=width, reward_sources=reward_sources, resume=resume,
-                     compilation_cache_dir=compilation_cache_dir, eval_batch=eval_batch).results
+                     compilation_cache_dir=compilation_cache_dir, eval_batch=eval_batch,
+                     replay_limit_bytes=replay_limit_bytes).results
