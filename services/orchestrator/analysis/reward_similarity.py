@@ -25,6 +25,7 @@ from itertools import combinations
 import numpy as np
 
 from shared.python_source import parse_source
+from shared.rewards.parse import dotted_path
 
 ENTRY_POINT = "compute_reward"
 
@@ -129,17 +130,6 @@ def _sum_features(values: Iterable[_Val]) -> Counter[str]:
     for v in values:
         out.update(v.features)
     return out
-
-
-def _dotted(node: ast.expr) -> list[str] | None:
-    parts: list[str] = []
-    while isinstance(node, ast.Attribute):
-        parts.append(node.attr)
-        node = node.value
-    if not isinstance(node, ast.Name):
-        return None
-    parts.append(node.id)
-    return parts[::-1]
 
 
 class _Evaluator:
@@ -338,7 +328,7 @@ class _Evaluator:
         keywords = {k.arg: self.expr(k.value, env) for k in node.keywords if k.arg is not None}
         if isinstance(func, ast.Name) and func.id in self.functions:
             return self.call_function(self.functions[func.id], args, keywords)
-        path = _dotted(func)
+        path = dotted_path(func)
         if path is None or (isinstance(func, ast.Attribute) and path[0] in env and env[path[0]].features):
             # A method of a computed value (x.sum(), components.values()): the value is the first argument.
             name = func.attr if isinstance(func, ast.Attribute) else ""
