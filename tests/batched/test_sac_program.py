@@ -56,6 +56,14 @@ def test_env_steps_follow_brax_epoch_arithmetic(task_name, profile):
         assert program.total_env_steps == {"hopper": 400_032, "walker2d": 500_040}[task_name]
 
 
+def test_a_budget_smaller_than_the_prefill_or_a_ppo_budget_is_refused():
+    short = resolve("hopper", Budget(profile="smoke", overrides={"num_timesteps": 260, "num_envs": 48}))
+    with pytest.raises(ValueError, match="num_timesteps = 260 must cover the replay prefill of 288 env steps"):
+        _program("hopper", short)
+    with pytest.raises(ValueError, match="SACProgram trains SAC hyperparameters, got algorithm = 'ppo'"):
+        _program("hopper", SMOKE["ant"])
+
+
 def test_replay_bytes_per_candidate_at_the_papers_budget():
     # max_replay_size x (2 x obs + action + reward, discount, truncation) float32 values
     assert replay_buffer_bytes(11, 3, PAPER["hopper"]) == 50_000 * (2 * 11 + 3 + 3) * 4 == 5_600_000

@@ -104,7 +104,7 @@ class SACProgram:
     """The pure training function of one (task template, hyperparameters, reward table)."""
 
     def __init__(self, template: CoDesignEnv, hp: SACHyperparams, table: RewardTable,
-                 eval_batch: int | None = None, hidden_layer_sizes: tuple[int, ...] | None = None):
+                 eval_batch: int | None = None):
         if hp.algorithm != "sac":
             raise ValueError(f"SACProgram trains SAC hyperparameters, got algorithm = {hp.algorithm!r}")
         defaults = _brax_sac_defaults()
@@ -116,7 +116,7 @@ class SACProgram:
         self.eval_batch = eval_batch
         self.tau = float(defaults["tau"])
         # brax's default network size, which is also what policy.msgpack records (policy_io.SAC_NETWORK).
-        self.hidden_layer_sizes = tuple(hidden_layer_sizes or policy_io.network_config("sac")["hidden_layer_sizes"])
+        self.hidden_layer_sizes = tuple(policy_io.network_config("sac")["hidden_layer_sizes"])
         self.env_steps_per_actor_step = hp.action_repeat * hp.num_envs
         self.prefill_actor_steps = -(-hp.min_replay_size // hp.num_envs)
         self.prefill_env_steps = self.prefill_actor_steps * self.env_steps_per_actor_step
