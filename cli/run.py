@@ -25,8 +25,8 @@ def register(subparsers) -> None:
     p.add_argument("--db", help="step store: a SQLite file path or sqlite:///PATH (default OUT/d2c.sqlite)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue a stored run")
     p.add_argument("--trainer", choices=["batched", "local"], default="local",
-                   help="local: one brax training per candidate (default); batched: a round's same-task PPO "
-                        "candidates train in one compiled program")
+                   help="local: one brax training per candidate (default); batched: a round's same-task "
+                        "candidates (PPO or SAC) train in one compiled program")
     p.add_argument("--no-dry-run", action="store_true",
                    help="check reward programs statically only (faster; the trainer still refuses broken code)")
     p.set_defaults(handler=run)
