@@ -181,7 +181,7 @@ def raw_stepping(task, xmls: list[str], sources: list[str], num_envs: int, steps
 # ---- commands --------------------------------------------------------------------------------------------
 def cmd_round(args) -> dict:
     from services.trainer_worker.batched.compile_count import CompileCounter
-    from services.trainer_worker.batched.runner import PROGRAM_NAMES, run_batch
+    from services.trainer_worker.batched.runner import PROGRAM_NAMES, BatchRun, TrainingDiverged, run_batch
     from services.trainer_worker.training import configure_compilation_cache, train_candidate
     from shared.tasks import get_task
 
@@ -202,10 +202,16 @@ def cmd_round(args) -> dict:
         report["raw"] = raw_stepping(task, xmls, [j.reward_source for j in chunk], hp.num_envs, args.raw_steps)
 
     started = time.perf_counter()
+    diverged: dict[str, str] = {}
     with CompileCounter() as counter:
-        run = run_batch(jobs, width=width, resume=False, eval_batch=args.eval_batch,
-                        replay_limit_bytes=args.replay_limit_bytes)
+        try:
+            run = run_batch(jobs, width=width, resume=False, eval_batch=args.eval_batch,
+                            replay_limit_bytes=args.replay_limit_bytes)
+        except TrainingDiverged as exc:  # the round's cost still counts; diverged candidates have no S
+            diverged = exc.diverged
+            run = BatchRun(results=exc.results, calls=exc.calls)
     wall = time.perf_counter() - started
+    scored = [r for r in run.results if r is not None]
     per_candidate = hp.expected_env_steps()
     points = hp.num_evals
     eval_steps = (points + 2) * hp.eval_episodes * hp.episode_length  # curve points + stochastic + deterministic
@@ -219,8 +225,9 @@ def cmd_round(args) -> dict:
         "train_env_steps_per_s": per_candidate * trained_worlds / run_s,
         "eval_env_steps_per_candidate": eval_steps,
         "total_env_steps_per_s": (per_candidate + eval_steps) * trained_worlds / run_s,
-        "S": [r.s for r in run.results], "S_3d": [r.s_3d for r in run.results],
-        "S_mean": sum(r.s for r in run.results) / len(run.results),
+        "S": [None if r is None else r.s for r in run.results],
+        "S_3d": [None if r is None else r.s_3d for r in run.results],
+        "S_mean": sum(r.s for r in scored) / len(scored) if scored else None, "diverged": diverged,
     }
     if hp.algorithm == "sac":  # SAC is update-bound: grad_updates_per_step minibatches per actor step
         from services.trainer_worker.batched.sac import replay_buffer_bytes
@@ -234,6 +241,8 @@ def cmd_round(args) -> dict:
         batched["ratio_train_to_raw"] = batched["train_env_steps_per_s"] / raw_sps
         batched["ratio_total_to_raw"] = batched["total_env_steps_per_s"] / raw_sps
     report["batched"] = batched
+    if args.json_out:  # the batched figures survive a timeout during the reference candidates
+        _emit(report, args.json_out)
 
     if args.reference > 0:
         rows = []
@@ -243,7 +252,7 @@ def cmd_round(args) -> dict:
             result = train_candidate(ref_job, resume=False)
             rows.append({"candidate_id": job.candidate_id, "wall_s": time.perf_counter() - start,
                          "train_s": result.timing.train_time_s, "S": result.s, "S_batched": next(
-                             r.s for r in run.results if r.candidate_id == job.candidate_id),
+                             (r.s for r in scored if r.candidate_id == job.candidate_id), None),
                          "brax_steps_per_s": result.timing.brax_steps_per_second,
                          "env_steps": result.steps.actual})
         mean_wall = sum(r["wall_s"] for r in rows) / len(rows)

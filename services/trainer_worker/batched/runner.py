@@ -91,13 +91,16 @@ class TrainingDiverged(RuntimeError):
     """Some candidates trained to non-finite parameters or scores (brax's ppo.train fails the same
     candidates with an AssertionError); every other candidate was trained and written.
 
-    `diverged`: candidate_id -> what was non-finite; `results`: in job order, None where diverged.
+    `diverged`: candidate_id -> what was non-finite; `results`: in job order, None where diverged;
+    `calls`: the program calls' timings (the round's cost is known even when a candidate diverged).
     Deterministic for a given job: retrying it gives the same divergence.
     """
 
-    def __init__(self, diverged: dict[str, str], results: list[CandidateResult | None]):
+    def __init__(self, diverged: dict[str, str], results: list[CandidateResult | None],
+                 calls: list[BatchTiming] | None = None):
         self.diverged = diverged
         self.results = results
+        self.calls = list(calls or [])
         details = "; ".join(f"{cid}: {why}" for cid, why in diverged.items())
         super().__init__(f"{len(diverged)} of {len(results)} candidates diverged (nothing written for them): "
                          f"{details}")
@@ -425,7 +428,7 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
             by_id.update({p.job.candidate_id: r for p, r in zip(chunk, results, strict=True)})
     ordered = [by_id[j.candidate_id] for j in jobs]
     if diverged:
-        raise TrainingDiverged(diverged, ordered)
+        raise TrainingDiverged(diverged, ordered, calls)
     return BatchRun(results=ordered, calls=calls)
 
 
