@@ -109,12 +109,33 @@ def _spec_and_id(args, db):
     return spec, experiment_id
 
 
+def _missing_resume_database(args) -> None:
+    """`--resume` needs the database the experiment is in: refuse before any folder or file is created."""
+    url = args.db or str((Path(args.out) / "d2c.sqlite").resolve())
+    path = url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else (None if "://" in url else url)
+    if args.resume and path is not None and not Path(path).expanduser().is_file():
+        raise UsageError(f"--resume {args.resume!r}: there is no run database at {path} (give the --out or --db "
+                         "of the experiment)")
+
+
 def run(args) -> int:
+    _missing_resume_database(args)
     out = Path(args.out)
+    created_out = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    sqlite_file = None if args.db else out / "d2c.sqlite"
+    created_db = sqlite_file is not None and not sqlite_file.exists()
     db = _database(args)
     try:
-        spec, experiment_id = _spec_and_id(args, db)
+        try:
+            spec, experiment_id = _spec_and_id(args, db)
+        except UsageError:  # refused before anything was stored: leave no empty database (or folder) behind
+            if created_db:
+                db.dispose()
+                sqlite_file.unlink(missing_ok=True)
+                if created_out and not any(out.iterdir()):
+                    out.rmdir()
+            raise
         if args.trainer:
             spec = spec.model_copy(update={"trainer": args.trainer})
         return _execute(args, db, spec, experiment_id, out)

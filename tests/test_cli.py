@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,6 +84,20 @@ def test_unknown_task_and_missing_flags_exit_1(capsys):
     code, _, err = run_cli(capsys, "design", "validate", "--task", "crab", "--params", "[]")
     assert code == 1 and "unknown task 'crab'" in err
     assert run_cli(capsys, "design", "validate", "--params", "[]")[0] == 1
+
+
+@pytest.mark.parametrize("command", [["train", "--task", "swimer", "--out", "never"],
+                                     ["run", "--task", "swimer", "--out", "never"],
+                                     ["design", "validate", "--task", "swimer", "--params", "[1]"]])
+def test_a_misspelt_task_is_refused_before_jax_loads(tmp_path, command):
+    """The name is checked against the registry's names, which import nothing heavy (seconds otherwise)."""
+    code = ("import sys; from cli.main import main; rc = main(%r); "
+            "print(rc, 'jax' in sys.modules, 'mujoco' in sys.modules)") % (command,)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert done.stdout.split() == ["1", "False", "False"], done.stderr
+    assert "unknown task 'swimer'; choose one of: ant, half_cheetah, hopper, swimmer, walker2d" in done.stderr
+    assert not (tmp_path / "never").exists()
 
 
 def test_xml_writes_validated_mjcf(tmp_path, capsys):

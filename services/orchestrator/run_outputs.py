@@ -8,6 +8,7 @@ from pathlib import Path
 
 from services.orchestrator.engine.engine import RunOutcome
 from shared.tasks import get_task
+from shared.wording import shape
 
 
 def write_outputs(outcome: RunOutcome, out_dir: str | Path) -> dict[str, Path]:
@@ -61,8 +62,9 @@ def transcript(outcome: RunOutcome) -> str:
     task = get_task(spec.task)
     names = task.design_space.names
     lines = [f"# Debate transcript — run {outcome.run_id}", "",
-             f"Task **{spec.task}**, method **{spec.method.value}**, {spec.rounds} rounds × {spec.designs} designs × "
-             f"{spec.rewards} rewards, budget {spec.budget}, LLM `{spec.llm}`, seed {spec.seed}.", ""]
+             f"Task **{spec.task}**, method **{spec.method.value}**, "
+             f"{shape(spec.rounds, spec.designs, spec.rewards)}, "
+             f"budget {spec.budget}, LLM `{spec.llm}`, seed {spec.seed}.", ""]
 
     def params(p: list[float] | None) -> str:
         return "invalid" if p is None else ", ".join(f"{n}={v:g}" for n, v in zip(names, p, strict=True))

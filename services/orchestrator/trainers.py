@@ -31,7 +31,7 @@ OnStart = Callable[[str, str], None]  # (candidate id, worker id), called when a
 
 # Evaluation summary fields the judges and the analysis read (docs/evaluation.md).
 _JUDGE_FIELDS = ("forward_velocity", "control_energy", "energy_per_metre", "episode_length", "fall_rate",
-                 "uprightness", "displacement", "forward_displacement", "episode_return")
+                 "uprightness", "displacement", "forward_displacement", "episode_return", "max_steps")
 
 
 def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: int = 1,

@@ -1,8 +1,26 @@
-"""The five locomotion tasks, by name."""
+"""The five locomotion tasks, by name.
+
+Light on purpose: the names (and the UnknownTask error) import nothing heavy, so a command line can
+refuse a misspelt task before JAX loads; the Task classes (shared.tasks.base, JAX) load on first use.
+"""
 
 from __future__ import annotations
 
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+
+_BASE_NAMES = ("MetricSpec", "ObsField", "PhysicsSettings", "Task")
+
+
+def __getattr__(name: str):
+    if name in _BASE_NAMES:
+        from shared.tasks import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module 'shared.tasks' has no attribute {name!r}")
+
 
 _REGISTRY: dict[str, Task] = {}
 

@@ -97,8 +97,15 @@ def test_usage_errors_exit_1_with_one_line(tmp_path, capsys, fake_trainer):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"d2c experiment: {tmp_path / 'bad.toml'}: repeats: Input should be greater than or equal to 1 "
                    "(got 0)"]
+    assert not (tmp_path / "out").exists()  # refused: no empty database (or folder) left behind
+    assert _run(tmp_path, "--resume", "nope") == 1
+    assert "--resume 'nope': there is no run database at" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert main(["experiment", "list", "--out", str(tmp_path / "out")]) == 0  # creates the (empty) database
+    capsys.readouterr()
     assert _run(tmp_path, "--resume", "nope") == 1
     assert "--resume 'nope': no such experiment" in capsys.readouterr().err
+    assert (tmp_path / "out" / "d2c.sqlite").is_file()  # an existing database stays
     (tmp_path / "e.toml").write_text(SPEC)
     assert _run(tmp_path, str(tmp_path / "e.toml"), "--id", "has.dot") == 1
     assert "--id: experiment id 'has.dot' must be 1 to 24" in capsys.readouterr().err

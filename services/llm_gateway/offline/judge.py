@@ -11,6 +11,7 @@ from services.llm_gateway.offline.context import JudgeContext
 
 SPEED_KEYS = ("forward_velocity", "distance", "score")
 LENGTH_KEYS = ("episode_length",)
+FALL_KEYS = ("fall_rate",)
 UPRIGHT_KEYS = ("upright", "up_z", "uprightness")
 EFFORT_KEYS = ("energy", "ctrl_cost", "control_cost", "action_magnitude")
 DISTINCT = 0.15  # RMS distance to the nearest archive design, in units of each parameter's range
@@ -44,11 +45,19 @@ def _speed(ctx: JudgeContext) -> str:
 def _stability(ctx: JudgeContext) -> str:
     observed = ctx.observed()
     length = _first(observed, LENGTH_KEYS)
-    limit = ctx.episode_limit or ctx.reference.get("episode_length")
+    # The evaluation's own episode limit (a smoke budget's episodes are shorter than the task's) comes first.
+    limit = observed.get("max_steps") or ctx.episode_limit or ctx.reference.get("episode_length")
+    falls = _first(observed, FALL_KEYS)
     upright = _first(observed, UPRIGHT_KEYS)
     posture = ""
     if upright is not None:
         posture = " while tilting away from upright" if upright[1] < 0.8 else " while staying upright"
+    if falls is not None:  # the fraction of episodes that ended early: the direct signal, lengths only confirm it
+        if falls[1] <= 0.0:
+            return f"The design survives full episodes{posture}, indicating a controllable, robust gait."
+        if falls[1] < 0.5:
+            return f"The design usually survives full episodes but sometimes falls{posture}, so its gait is fragile."
+        return f"The design terminates well before the episode limit{posture}, indicating falls or unhealthy postures."
     if length is not None and limit:
         if length[1] < 0.9 * limit:
             return f"The design terminates well before the episode limit{posture}, indicating falls or unhealthy postures."

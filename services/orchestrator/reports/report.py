@@ -30,6 +30,7 @@ from services.orchestrator.reports.document import (
 )
 from services.orchestrator.reports.run_data import RunData, read_json
 from shared.tasks import get_task
+from shared.wording import shape
 
 Renderer = Callable[[str, Sequence[float]], np.ndarray]
 RENDER_SIZE = (480, 360)
@@ -79,7 +80,7 @@ def run_report(run: RunData, *, default_s: float | None = None, default_source: 
         title=f"Run report — {run.run_id}",
         subtitle=f"{fig.method_label(spec.method.value)} on {fig.task_label(spec.task)}",
         meta=[("Task", spec.task), ("Method", spec.method.value),
-              ("Specification", f"{spec.rounds} rounds × {spec.designs} designs × {spec.rewards} rewards; budget "
+              ("Specification", f"{shape(spec.rounds, spec.designs, spec.rewards)}; budget "
                                 f"{spec.budget}; LLM {spec.llm}; seed {spec.seed}; top-k {spec.top_k}"),
               ("Candidate budget", f"{len(outcome.archive)} trained of {outcome.candidate_budget}"),
               ("Run id", run.run_id), ("State", run.state), ("Read from", run.source),
@@ -412,7 +413,7 @@ def experiment_report(results, *, rounds: RoundsSource | None = None,
                                                                                   f"(stage {results.stage})"),
               ("Tasks", ", ".join(spec.tasks)), ("Methods", ", ".join(methods)),
               ("Search seeds", ", ".join(str(s) for s in spec.seeds)),
-              ("Per search", f"{spec.rounds} rounds × {spec.designs} designs × {spec.rewards} rewards; budget "
+              ("Per search", f"{shape(spec.rounds, spec.designs, spec.rewards)}; budget "
                              f"{spec.budget}; LLM {spec.llm}"),
               ("Final evaluation", f"{spec.repeats} retrainings per pair; cross-over "
                                    f"{'on' if spec.crossover else 'off'}"),
