@@ -17,6 +17,7 @@ from pathlib import Path
 
 from cli.args import print_json
 from cli.main import UsageError
+from shared.wording import count
 
 DEFAULT_OUT = "d2c-data"
 
@@ -176,7 +177,7 @@ def _execute(args, db, spec, experiment_id: str, out: Path) -> int:
             best = data["best_s"]
             say(f"search {data['run_id']}: best S = {'none' if best is None else f'{best:.1f}'}")
         elif event == "training":
-            say(f"  {data['run_id']} round {data['round']}: training {data['candidates']} candidates")
+            say(f"  {data['run_id']} round {data['round']}: training {count(data['candidates'], 'candidate')}")
         elif event == "retraining":
             say(f"retraining: {data['pending']} of {data['rows']} rows to train")
         elif event == "retraining_batch":

@@ -1,7 +1,8 @@
 """`d2c train`: train and evaluate one candidate (task, design, reward) into an artifact directory.
 
-Exit codes: 0 trained (or already complete in --out), 1 usage error (flags, unreadable files,
-impossible overrides), 2 rejected input (invalid design or XML, rejected reward): nothing trained.
+Exit codes: 0 trained (or "reused": --out already holds this very job's result), 1 usage error (flags,
+unreadable files, impossible overrides, an --out that holds another job's files without --force),
+2 rejected input (invalid design or XML, rejected reward): nothing trained.
 Progress (phase, steps, steps/s) goes to stderr; `--json` prints one JSON object on stdout.
 """
 
@@ -34,6 +35,8 @@ def register(subparsers) -> None:
     p.add_argument("--cache-dir", help="persistent JAX compilation cache (default: $D2C_JAX_CACHE_DIR or "
                                        "~/.cache/d2c/jax-compilation)")
     p.add_argument("--no-resume", action="store_true", help="retrain even if --out already holds this job's result")
+    p.add_argument("--force", action="store_true",
+                   help="train into a non-empty --out that holds another job's files (they are overwritten)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(handler=run)
 
@@ -86,6 +89,48 @@ class ProgressBar:
         self.stream.flush()
 
 
+def _job_differences(stored, job) -> list[str]:
+    """What differs between the job whose files are in a folder and the one asked for, field by field."""
+    import hashlib
+
+    def digest(text: str | None) -> str:
+        return "stock" if text is None else hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    pairs = {"task": (stored.task, job.task), "seed": (stored.seed, job.seed),
+             "budget": (stored.budget.profile, job.budget.profile),
+             "overrides": (dict(stored.budget.overrides), dict(job.budget.overrides)),
+             "params": (stored.params, job.params), "xml": (digest(stored.xml) if stored.xml else None,
+                                                            digest(job.xml) if job.xml else None),
+             "reward": (digest(stored.reward_source), digest(job.reward_source)),
+             "id": (stored.candidate_id, job.candidate_id)}
+    return [f"{name} {old!r} (asked: {new!r})" for name, (old, new) in pairs.items() if old != new]
+
+
+def other_job_in(folder: Path, job) -> str | None:
+    """Why `folder` may not take `job` without --force: it holds another job's result or files (None: it is
+    missing, empty, or holds this very job, complete or not)."""
+    from services.trainer_worker import artifacts
+    from services.trainer_worker.job import TrainingJob
+
+    if not folder.is_dir():
+        return None
+    entries = sorted(p.name for p in folder.iterdir())
+    if not entries:
+        return None
+    try:
+        stored = TrainingJob.model_validate_json((folder / artifacts.JOB).read_text())
+    except FileNotFoundError:
+        shown = ", ".join(entries[:5]) + (f" and {len(entries) - 5} more" if len(entries) > 5 else "")
+        return f"files of no d2c training ({shown})"
+    except ValueError:
+        return f"a {artifacts.JOB} that is not a readable training job"
+    if stored.fingerprint() == job.fingerprint():
+        return None
+    differences = _job_differences(stored, job) or ["its hyperparameters"]
+    kind = "the result" if (folder / artifacts.RESULT).is_file() else "the unfinished files"
+    return f"{kind} of another job: {'; '.join(differences)}"
+
+
 def run(args) -> int:
     task = task_arg(args.task)
     params = parse_params(args.params) if args.params else (None if args.xml else list(task.design_space.default))
@@ -119,6 +164,20 @@ def run(args) -> int:
         first = exc.errors()[0]
         raise UsageError(f"{'.'.join(str(p) for p in first['loc']) or 'job'}: {first['msg']}") from None
 
+    from services.trainer_worker import artifacts
+
+    done = None if args.no_resume else artifacts.completed_result(args.out, job.fingerprint())
+    if done is not None:  # the same job's result is already there: say so, train nothing
+        if not args.json:
+            print(f"d2c train: reused: {args.out}/ already holds this job's result (trained {done.created_at}, "
+                  f"{done.timing.wall_time_s:.0f} s wall then); --no-resume retrains it", file=sys.stderr)
+        return _report(args, done, reused=True)
+    if not args.force:
+        why = other_job_in(Path(args.out), job)
+        if why is not None:
+            raise UsageError(f"--out {args.out}: the folder is not empty and holds {why}; give another --out, or "
+                             "--force to overwrite it")
+
     from services.trainer_worker.errors import CandidateRejected
     from services.trainer_worker.training import train_candidate
 
@@ -130,8 +189,13 @@ def run(args) -> int:
         if args.json:
             print_json({"status": "rejected", "part": exc.part, "error": exc.message, "issues": exc.issues})
         return 2
+    return _report(args, result, reused=False)
+
+
+def _report(args, result, *, reused: bool) -> int:
     if args.json:
-        print_json({"status": "ok", "artifact_dir": str(Path(args.out)), "result": result.model_dump(mode="json")})
+        print_json({"status": "ok", "reused": reused, "artifact_dir": str(Path(args.out)),
+                    "result": result.model_dump(mode="json")})
     else:
         det = result.evaluation["deterministic"]
         print(f"{result.task} {result.algorithm.upper()} seed {result.seed}: S = {result.s:.1f} ± {result.s_std:.1f}  "

@@ -40,11 +40,18 @@ def test_train_writes_a_scored_candidate_and_reports_progress(cli_ppo_run, ppo_t
 @pytest.mark.slow
 def test_train_again_into_the_same_folder_returns_the_stored_result(cli_ppo_run, ppo_task, capsys):
     started = time.perf_counter()
-    code, out, _ = run_cli(capsys, "train", "--task", ppo_task, "--budget", "smoke", "--seed", "0",
-                           "--out", str(cli_ppo_run["dir"]))
+    code, out, err = run_cli(capsys, "train", "--task", ppo_task, "--budget", "smoke", "--seed", "0",
+                             "--out", str(cli_ppo_run["dir"]))
     assert code == 0 and time.perf_counter() - started < 30
     result = artifacts.read_result(cli_ppo_run["dir"])
     assert f"S = {result.s:.1f}" in out and f"taken {result.steps.actual:,}" in out
+    assert f"reused: {cli_ppo_run['dir']}/ already holds this job's result (trained {result.created_at}" in err
+    # another seed into the same folder is refused, naming the folder and what differs; nothing is touched
+    code, out, err = run_cli(capsys, "train", "--task", ppo_task, "--budget", "smoke", "--seed", "1",
+                             "--out", str(cli_ppo_run["dir"]))
+    assert code == 1 and f"--out {cli_ppo_run['dir']}: the folder is not empty and holds the result of another " \
+                         "job: seed 0 (asked: 1)" in err and "--force" in err
+    assert artifacts.read_result(cli_ppo_run["dir"]) == result
 
 
 def test_invalid_design_exits_2_and_trains_nothing(tmp_path, capsys):
@@ -91,6 +98,34 @@ def test_usage_errors_exit_1_in_one_line(tmp_path, capsys, argv, fragment):
                              *argv)
     assert code == 1 and out == "" and fragment in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_a_folder_of_another_job_is_refused_unless_forced(tmp_path, capsys):
+    from services.trainer_worker.hyperparams import Budget
+    from services.trainer_worker.job import TrainingJob
+
+    folder = tmp_path / "c"
+    folder.mkdir()
+    other = TrainingJob(candidate_id="ant-seed3", task="ant", params=[0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08,
+                                                                     0.08], budget=Budget(profile="smoke"), seed=3,
+                        artifact_dir=str(folder))
+    (folder / artifacts.JOB).write_text(other.model_dump_json())
+    reward = tmp_path / "reward.py"
+    reward.write_text(HEAD + "    import os\n    return 0.0\n")
+    argv = ["train", "--task", "ant", "--budget", "smoke", "--seed", "0", "--out", str(folder), "--reward", str(reward)]
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 1 and out == "" and len(err.strip().splitlines()) == 1
+    assert f"--out {folder}: the folder is not empty and holds the unfinished files of another job: seed 3 (asked: 0)" \
+           in err and "reward 'stock' (asked: " in err and "id 'ant-seed3' (asked: 'ant-seed0')" in err
+    # --force passes the folder check: the next refusal is the reward checker's (exit 2), nothing trained
+    code, _, err = run_cli(capsys, *argv, "--force")
+    assert code == 2 and "rejected reward" in err and "import os" in err
+    assert (folder / artifacts.JOB).read_text() == other.model_dump_json()
+
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "todo.txt").write_text("mine")
+    code, _, err = run_cli(capsys, "train", "--task", "ant", "--budget", "smoke", "--out", str(tmp_path / "notes"))
+    assert code == 1 and "holds files of no d2c training (todo.txt)" in err
 
 
 def test_unknown_task_and_missing_out_exit_1(capsys):
