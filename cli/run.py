@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from cli.main import UsageError
+from shared.wording import count, shape
 
 
 def register(subparsers) -> None:
@@ -66,30 +67,48 @@ def run(args) -> int:
     from services.orchestrator.settings import OrchestratorSettings
     from services.orchestrator.storage.database import DatabaseURLError
     from services.orchestrator.storage.runs import RunNotFound, new_run_id
-    from services.orchestrator.wiring import RunBusy, open_parts, run_in_foreground
+    from services.llm_gateway.preflight import ModelUnusable
+    from services.orchestrator.wiring import (
+        RunBusy,
+        check_llm,
+        llm_estimate,
+        open_parts,
+        preflight_for,
+        run_in_foreground,
+    )
 
     url = database_url(args.db, out)
     sqlite_file = Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
     if args.resume and sqlite_file is not None and not sqlite_file.is_file():
         raise UsageError(f"--resume {args.resume!r}: there is no run database at {sqlite_file} (give the --out or "
                          "--db of the run)")
-    out.mkdir(parents=True, exist_ok=True)
     settings = OrchestratorSettings(data_dir=out, database_url=url, trainer=args.trainer,
                                     reward_dry_run=not args.no_dry_run)
-    try:
-        parts = open_parts(settings, model=spec.llm)
-    except DatabaseURLError as exc:
-        raise UsageError(f"--db: {exc}") from None
     started = time.perf_counter()
 
     def say(text: str) -> None:
         print(f"[{time.perf_counter() - started:6.0f}s] {text}", file=sys.stderr, flush=True)
 
+    # The key and the model first: nothing is created (folder, database, run) for a model that cannot answer.
+    try:
+        checks = check_llm(preflight_for(settings, model=spec.llm), spec.llm)
+    except ModelUnusable as exc:
+        raise UsageError(f"--llm {spec.llm}: {exc}") from None
+    for check in checks:
+        say(f"{check.message}{' (cached verdict)' if check.cached else ''}")
+        if check.warning:
+            say(f"warning: {check.warning}")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        parts = open_parts(settings, model=spec.llm)
+    except DatabaseURLError as exc:
+        raise UsageError(f"--db: {exc}") from None
+
     def progress(event: str, data: dict) -> None:
         if event == "round":
             say(f"round {data['round']}: {data['phase']}")
         elif event == "training":
-            say(f"round {data['round']}: training {data['candidates']} candidates")
+            say(f"round {data['round']}: training {count(data['candidates'], 'candidate')}")
         elif event == "candidate":
             score = "failed" if data["s"] is None else f"S = {data['s']:.1f}"
             say(f"  {data['candidate_id']}: {score}")
@@ -108,8 +127,10 @@ def run(args) -> int:
             run_id = args.resume
         else:
             run_id = new_run_id()
-        say(f"run {run_id}: {spec.method.value} on {spec.task}, {spec.rounds} x {spec.designs} x {spec.rewards}, "
+        say(f"run {run_id}: {spec.method.value} on {spec.task}, {shape(spec.rounds, spec.designs, spec.rewards, 'x')}, "
             f"budget {spec.budget}, llm {spec.llm}, trainer {parts.trainer.mode}; database {parts.db.safe_url}")
+        if not args.resume:
+            say(llm_estimate(parts, spec).line())
         try:
             outcome = run_in_foreground(parts, spec, run_id, resume=bool(args.resume), progress=progress)
         except RunBusy as exc:

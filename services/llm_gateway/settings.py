@@ -83,6 +83,9 @@ class LLMSettings(BaseModel):
     cache_path: Path = Path(".cache/llm_gateway/cache.sqlite")
     ledger_path: Path | None = None
     providers: dict[str, ProviderConfig] = Field(default_factory=dict)
+    preflight: bool = Field(default=True, description="check the key and the model (litellm's environment "
+                            "validation, then a one-token probe) before a run that uses them is created")
+    preflight_ttl_s: float = Field(default=900.0, ge=0, description="how long a passed preflight is trusted")
 
     @field_validator("fallback_models")
     @classmethod

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.llm_gateway import Gateway, GatewaySettings
+from services.llm_gateway.preflight import ModelCheck, ModelUnusable, Preflight
 from services.llm_gateway.redaction import Redactor
 from services.orchestrator.engine.engine import Engine, RunCancelled, RunOutcome
 from services.orchestrator.engine.ports import LLMPort, TrainerPort
@@ -68,6 +69,7 @@ class RunParts:
     gateway_settings: GatewaySettings
     trainer: TrainerBackend
     redactor: Redactor
+    preflight: Preflight | None = None
 
     @property
     def artifact_root(self) -> Path:
@@ -147,9 +149,58 @@ def open_parts(settings: OrchestratorSettings, *, gateway_settings: GatewaySetti
     except BaseException:
         db.dispose()
         raise
+    preflight = preflight_for(settings, gateway_settings)
     return RunParts(settings=settings, db=db, runs=RunStore(db), candidates=CandidateStore(db, settings.artifact_root),
                     reward_checks=RewardCheckStore(db), gateway=gateway, gateway_settings=gateway_settings,
-                    trainer=backend, redactor=redactor)
+                    trainer=backend, redactor=redactor, preflight=preflight)
+
+
+# ---- before a run is created -------------------------------------------------------------------------
+PREFLIGHT_FILE = "llm_preflight.json"
+
+
+def preflight_for(settings: OrchestratorSettings, gateway_settings: GatewaySettings | None = None,
+                  model: str | None = None) -> Preflight | None:
+    """The model preflight of these settings (None when D2C_LLM__PREFLIGHT=false); its verdicts are cached in
+    the data folder (PREFLIGHT_FILE), where that folder exists."""
+    if gateway_settings is None:
+        gateway_settings = gateway_settings_for(settings, model=model)
+    if not gateway_settings.llm.preflight:
+        return None
+    return Preflight(gateway_settings, cache_path=Path(settings.data_dir) / PREFLIGHT_FILE)
+
+
+def check_llm(preflight: Preflight | None, model: str, redactor: Redactor | None = None) -> list[ModelCheck]:
+    """The preflight of `model` (and its fallbacks, until one passes): docs/gateway.md, "Preflight". Raises
+    ModelUnusable (its message names the missing variable or the failing model) when none is usable; the
+    offline agents, and D2C_LLM__PREFLIGHT=false (preflight None), skip it."""
+    if preflight is None or model == "offline":
+        return []
+    try:
+        return preflight.check_chain(model)
+    except ModelUnusable as exc:
+        if redactor is None:
+            raise
+        raise ModelUnusable([c.model_copy(update={"message": redactor.scrub(c.message)})
+                             for c in exc.checks]) from None
+
+
+def llm_estimate(parts: RunParts, spec: RunSpec):
+    """The run's estimated LLM use (services/orchestrator/llm_budget.py), from this database's ledger history."""
+    from services.orchestrator.llm_budget import estimate, token_history
+
+    return estimate(spec, token_history(parts.db))
+
+
+def record_estimate(parts: RunParts, run_id: str, spec: RunSpec):
+    """Estimate the run's LLM use and keep it with the run (event `llm_estimate`, shown in its detail)."""
+    try:
+        found = llm_estimate(parts, spec)
+    except Exception:  # an estimate is a courtesy: never the reason a run is not created
+        logger.exception("run %s: could not estimate its LLM use", run_id)
+        return None
+    parts.runs.event(run_id, "llm_estimate", found.model_dump(mode="json"))
+    return found
 
 
 # ---- carrying out one run ----------------------------------------------------------------------------
@@ -212,6 +263,7 @@ def run_in_foreground(parts: RunParts, spec: RunSpec, run_id: str, *, resume: bo
             runs.resume(run_id)
     else:
         runs.create(spec, candidate_budget(spec), run_id=run_id)
+        record_estimate(parts, run_id, spec)
     owner = new_owner("cli")
     if run_id not in runs.claim(owner, 1, only=run_id):
         raise RunBusy(f"run {run_id!r} was taken by another executor")

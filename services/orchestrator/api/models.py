@@ -8,6 +8,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.orchestrator.engine.spec import RunSpec
+from services.orchestrator.llm_budget import LLMEstimate
 from services.orchestrator.storage.states import CandidateState, RoundPhase, RunState
 from shared.tasks import TASK_NAMES
 
@@ -117,11 +118,30 @@ class RunSummary(BaseModel):
     url: str
 
 
+class TrainingProgress(BaseModel):
+    """The latest progress event of one candidate (docs/api.md, "Progress events")."""
+
+    round: int | None = None
+    candidate_id: str
+    phase: str
+    elapsed_s: float
+    steps: int
+    total_steps: int
+    steps_per_second: float | None = None
+    eta_s: float | None = None
+    cache_hit: bool | None = None
+    at: datetime
+
+
 class RunDetail(RunSummary):
     spec: dict[str, Any] = Field(description="the full run specification")
     best: BestCandidate | None
     best_per_round: list[RoundBest]
     llm_usage: LLMUsage
+    llm_estimate: LLMEstimate | None = Field(default=None, description="the run's estimated LLM use, made when it "
+                                             "was created (None for runs created before estimates)")
+    training_progress: list[TrainingProgress] = Field(
+        default_factory=list, description="the latest progress of each candidate of the round training last")
     cancel_requested: bool
     executions: int = Field(description="how many times an executor has started (or resumed) it")
     version: int = Field(description="bumped on every change; the ETag follows it")

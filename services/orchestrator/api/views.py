@@ -20,6 +20,7 @@ from services.orchestrator.storage.tables import (
     Candidate,
     Critique,
     Design,
+    Event,
     JudgeCritique,
     RewardProgram,
     Round,
@@ -134,7 +135,9 @@ def run_detail(db: Database, run_id: str) -> m.RunDetail:
         best_out = m.BestCandidate(candidate_id=best.id, round=best.round, s=best.s, s_3d=_finite(best.s_3d),
                                    params=best.params, url=candidate_url(best.id))
     summary = run_summary(run)
+    estimate, progress = _estimate_and_progress(db, run_id)
     return m.RunDetail(**summary.model_dump(), spec=run.spec, best=best_out, best_per_round=per_round,
+                       llm_estimate=estimate, training_progress=progress,
                        llm_usage=m.LLMUsage(calls=totals.calls, cache_hits=totals.cache_hits,
                                             failed_tries=totals.failed_tries, tokens_in=totals.tokens_in,
                                             tokens_out=totals.tokens_out, cost_usd=totals.cost_usd),
@@ -143,6 +146,34 @@ def run_detail(db: Database, run_id: str) -> m.RunDetail:
                               "events": f"{run_url(run.id)}/events", "cancel": f"{run_url(run.id)}/cancel",
                               "resume": f"{run_url(run.id)}/resume",
                               **{f"round_{r.round}": f"{run_url(run.id)}/rounds/{r.round}" for r in rounds}})
+
+
+PROGRESS_WINDOW = 2000  # the newest progress events read for a run's detail (a round holds far fewer)
+
+
+def _estimate_and_progress(db: Database, run_id: str) -> tuple[m.LLMEstimate | None, list[m.TrainingProgress]]:
+    with db.read() as session:
+        estimate = session.scalars(sa.select(Event).where(Event.run_id == run_id, Event.kind == "llm_estimate")
+                                   .order_by(Event.id.desc()).limit(1)).first()
+        recent = list(session.scalars(sa.select(Event).where(Event.run_id == run_id, Event.kind == "progress")
+                                      .order_by(Event.id.desc()).limit(PROGRESS_WINDOW)))
+    latest: dict[str, m.TrainingProgress] = {}
+    for event in recent:  # newest first: the first seen of a candidate is its latest
+        cid = event.data.get("candidate_id")
+        if cid and cid not in latest:
+            try:
+                latest[cid] = m.TrainingProgress(**event.data, at=event.created_at)
+            except ValueError:
+                continue
+    last_round = max((p.round or 0 for p in latest.values()), default=0)
+    progress = sorted((p for p in latest.values() if (p.round or 0) == last_round), key=lambda p: p.candidate_id)
+    parsed = None
+    if estimate is not None:
+        try:
+            parsed = m.LLMEstimate.model_validate(estimate.data)
+        except ValueError:
+            parsed = None
+    return parsed, progress
 
 
 def candidate_summary(c: Candidate) -> m.CandidateSummary:

@@ -17,7 +17,7 @@ from services.orchestrator.engine.spec import RunSpec
 from services.orchestrator.service.executor import RunExecutor
 from services.orchestrator.settings import OrchestratorSettings
 from services.orchestrator.storage.tables import Run
-from services.orchestrator.wiring import execute_run, open_parts
+from services.orchestrator.wiring import check_llm, execute_run, open_parts, record_estimate
 
 logger = logging.getLogger("d2c.service")
 
@@ -59,9 +59,11 @@ class OrchestratorService:
 
             try:
                 resolve_route(spec.llm, self.gateway_settings)
+                check_llm(self.parts.preflight, spec.llm, self.redactor)  # the key and the model, before the run exists (cached)
             except GatewayConfigError as exc:
                 raise SubmissionError("llm", spec.llm, self.redactor.scrub(str(exc))) from None
         run = self.runs.create(spec, candidate_budget(spec))
+        record_estimate(self.parts, run.id, spec)
         logger.info("run %s: queued (%s on %s, %d x %d x %d, budget %s)", run.id, spec.method.value, spec.task,
                     spec.rounds, spec.designs, spec.rewards, spec.budget)
         self.executor.wake()
