@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from cli.main import UsageError
+from cli.progress_view import TrainingView
 from shared.wording import count, shape
 
 
@@ -86,8 +87,19 @@ def run(args) -> int:
                                     reward_dry_run=not args.no_dry_run)
     started = time.perf_counter()
 
+    view: list[TrainingView] = []  # the live view of the round that trains now, if any
+    waiting = [0]  # outcomes the round still owes
+
     def say(text: str) -> None:
-        print(f"[{time.perf_counter() - started:6.0f}s] {text}", file=sys.stderr, flush=True)
+        line = f"[{time.perf_counter() - started:6.0f}s] {text}"
+        if view:
+            view[0].say(line)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def end_view() -> None:
+        if view:
+            view.pop().close()
 
     # The key and the model first: nothing is created (folder, database, run) for a model that cannot answer.
     try:
@@ -106,12 +118,25 @@ def run(args) -> int:
 
     def progress(event: str, data: dict) -> None:
         if event == "round":
+            end_view()
             say(f"round {data['round']}: {data['phase']}")
         elif event == "training":
+            end_view()
             say(f"round {data['round']}: training {count(data['candidates'], 'candidate')}")
+            view.append(TrainingView(prefix="         "))
+            waiting[0] = data["candidates"]
+        elif event == "candidate_progress":
+            if view:
+                view[0].update(data["candidate_id"], label=f"r{data['round']} {data['candidate_id']}", **{
+                    k: data[k] for k in ("phase", "steps", "total_steps", "steps_per_second", "cache_hit")})
         elif event == "candidate":
             score = "failed" if data["s"] is None else f"S = {data['s']:.1f}"
             say(f"  {data['candidate_id']}: {score}")
+            waiting[0] -= 1
+            if waiting[0] <= 0:  # the round's last outcome: its bars are final
+                end_view()
+        elif event == "run_done":
+            end_view()
 
     try:
         if args.resume:
@@ -135,6 +160,8 @@ def run(args) -> int:
             outcome = run_in_foreground(parts, spec, run_id, resume=bool(args.resume), progress=progress)
         except RunBusy as exc:
             raise UsageError(str(exc)) from None
+        finally:
+            end_view()
         final = parts.runs.get(run_id)
     finally:
         parts.close()

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 
 from cli.args import parse_params, print_json, task_arg
 from cli.main import UsageError
+from cli.progress_view import TrainingView
 
 
 def register(subparsers) -> None:
@@ -62,31 +62,6 @@ def _read(path: str, flag: str) -> str:
         return Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise UsageError(f"{flag} {path}: cannot read it ({exc.strerror or exc})") from None
-
-
-class ProgressBar:
-    """One line on stderr: redrawn in place on a terminal, one line per event otherwise."""
-
-    WIDTH = 24
-
-    def __init__(self, label: str, stream=None):
-        self.label, self.stream = label, stream or sys.stderr
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.started = time.perf_counter()
-
-    def __call__(self, event) -> None:
-        total = max(event.total_steps, 1)
-        done = min(event.steps / total, 1.0)
-        filled = int(round(done * self.WIDTH))
-        bar = "#" * filled + "-" * (self.WIDTH - filled)
-        rate = f"{event.steps_per_second:,.0f} steps/s" if event.steps_per_second else "- steps/s"
-        line = (f"{self.label} {event.phase:<10} [{bar}] {event.steps:>9,}/{event.total_steps:,} steps  {rate}  "
-                f"{time.perf_counter() - self.started:6.1f} s")
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if event.phase == "done" else ""))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
 
 
 def _job_differences(stored, job) -> list[str]:
@@ -181,14 +156,18 @@ def run(args) -> int:
     from services.trainer_worker.errors import CandidateRejected
     from services.trainer_worker.training import train_candidate
 
+    label = f"{job.candidate_id} {args.budget}"
+    view = TrainingView()
     try:
-        result = train_candidate(job, progress=ProgressBar(f"[{job.candidate_id} {args.budget}]"),
+        result = train_candidate(job, progress=lambda event: view.event(event, label),
                                  resume=not args.no_resume, compilation_cache_dir=args.cache_dir)
     except CandidateRejected as exc:
         print(f"d2c train: rejected {exc.part}: {exc.message}", file=sys.stderr)
         if args.json:
             print_json({"status": "rejected", "part": exc.part, "error": exc.message, "issues": exc.issues})
         return 2
+    finally:
+        view.close()
     return _report(args, result, reused=False)
 
 

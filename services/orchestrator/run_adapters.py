@@ -6,10 +6,13 @@
 - `RunTrainer`: the service's trainer; registers candidates (pending), marks them training when a
   trainer takes them, and hands the trainer the program's passed report so it is not checked twice.
 - `RunProgress`: the engine's progress events.
+- `TrainingProgress`: the trainer's progress events (phase, steps, cache hit) into the run's event stream.
 """
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Iterator, Sequence
 
 from services.llm_gateway import LLMRequest, LLMResult
@@ -18,13 +21,15 @@ from services.orchestrator.storage.candidates import CandidateStore
 from services.orchestrator.storage.reward_checks import RewardCheckStore
 from services.orchestrator.storage.runs import RunStore
 from services.orchestrator.storage.states import RoundPhase
-from services.orchestrator.trainers import TrainerBackend
+from services.orchestrator.trainers import TrainerBackend, progress_data
 from services.trainer_worker.job import TrainingJob
+from services.trainer_worker.progress import ProgressEvent, ProgressFn
 from shared.rewards.report import CheckReport, Kind
 
 # Verdicts that say something about the machine, not the program: never reused.
 _TRANSIENT = {Kind.INTERNAL_ERROR, Kind.TIMEOUT, Kind.MEMORY_LIMIT, Kind.CRASH}
 _PHASES = {p.value for p in RoundPhase}
+logger = logging.getLogger("d2c.runs")
 
 
 class RunContext:
@@ -77,11 +82,12 @@ class RecordingRewardChecks:
 
 class RunTrainer:
     def __init__(self, backend: TrainerBackend, candidates: CandidateStore,
-                 reward_checks: RewardCheckStore, context: RunContext):
+                 reward_checks: RewardCheckStore, context: RunContext, progress: ProgressFn | None = None):
         self.backend = backend
         self.candidates = candidates
         self.reward_checks = reward_checks
         self.context = context
+        self.progress = progress
 
     def _with_report(self, job: TrainingJob) -> TrainingJob:
         if job.reward_source is None or job.reward_report is not None:
@@ -99,7 +105,36 @@ class RunTrainer:
         prepared = [self._with_report(j) for j in jobs]
         yield from self.backend.train(run_id, prepared,
                                       lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
-                                                                                                 worker))
+                                                                                                 worker),
+                                      progress=self.progress)
+
+
+class TrainingProgress:
+    """The trainer's progress events of one run: kept in its event stream (kind `progress`: every phase
+    change, then at most one per candidate every `interval_s`), and handed to `forward` (`d2c run`'s
+    display) as the engine-style event `candidate_progress`, each one."""
+
+    def __init__(self, runs: RunStore, context: RunContext, forward=None, interval_s: float = 2.0,
+                 clock=time.monotonic):
+        self.runs = runs
+        self.context = context
+        self.forward = forward
+        self.interval_s = interval_s
+        self.clock = clock
+        self._last: dict[str, tuple[str, float]] = {}  # candidate id -> (phase, when stored)
+
+    def __call__(self, event: ProgressEvent) -> None:
+        data = progress_data(event, self.context.round)
+        now = self.clock()
+        last = self._last.get(event.candidate_id)
+        if last is None or last[0] != event.phase or now - last[1] >= self.interval_s:
+            self._last[event.candidate_id] = (event.phase, now)
+            try:
+                self.runs.event(self.context.run_id, "progress", data)
+            except Exception:  # progress is for watching: a busy database never stops a training
+                logger.exception("run %s: could not store a progress event", self.context.run_id)
+        if self.forward is not None:
+            self.forward("candidate_progress", data)
 
 
 class RunProgress:

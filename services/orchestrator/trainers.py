@@ -25,9 +25,19 @@ from services.orchestrator.engine.ports import TrainerPort, TrainingOutcome
 from services.orchestrator.settings import OrchestratorSettings
 from services.orchestrator.storage.tables import utcnow
 from services.trainer_worker.job import TrainingJob
+from services.trainer_worker.progress import ProgressEvent, ProgressFn
 from services.trainer_worker.result import CandidateResult
 
 OnStart = Callable[[str, str], None]  # (candidate id, worker id), called when a trainer takes the job
+
+
+def progress_data(event: ProgressEvent, round_index: int | None) -> dict:
+    """A trainer's progress event as the run's event stream keeps it (docs/api.md, "Progress events")."""
+    eta = event.eta_s
+    return {"round": round_index, "candidate_id": event.candidate_id, "phase": event.phase,
+            "elapsed_s": round(event.elapsed_s, 2), "steps": event.steps, "total_steps": event.total_steps,
+            "steps_per_second": None if event.steps_per_second is None else round(event.steps_per_second, 1),
+            "eta_s": None if eta is None else round(eta, 1), "cache_hit": event.cache_hit}
 
 # Evaluation summary fields the judges and the analysis read (docs/evaluation.md).
 _JUDGE_FIELDS = ("forward_velocity", "control_energy", "energy_per_metre", "episode_length", "fall_rate",
@@ -102,7 +112,8 @@ class WorkerTrainer:
         self._lock = threading.Lock()
         self._run_of: dict[str, str] = {}  # candidate id -> run id, while it trains
 
-    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart) -> Iterator[TrainingOutcome]:
+    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart,
+              progress: ProgressFn | None = None) -> Iterator[TrainingOutcome]:
         if not jobs:
             return
 
@@ -111,7 +122,7 @@ class WorkerTrainer:
                 self._run_of[candidate_id] = run_id
             on_start(candidate_id, worker)
 
-        results = self._trainer.submit(list(jobs), on_start=started)
+        results = self._trainer.submit(list(jobs), on_start=started, progress=progress)
         try:
             for r in results:
                 with self._lock:
@@ -153,7 +164,9 @@ class InProcessTrainer:
         self._lock = threading.Lock()
         self._status = WorkerStatus(id="local-0", kind=mode)
 
-    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart) -> Iterator[TrainingOutcome]:
+    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart,
+              progress: ProgressFn | None = None) -> Iterator[TrainingOutcome]:
+        """`progress` is accepted for the interface's sake: a TrainerPort reports none."""
         if not jobs:
             return
         # Each outcome is handed on as it arrives (the caller stores it before the next), so a trainer that

@@ -35,6 +35,7 @@ from services.orchestrator.run_adapters import (
     RunContext,
     RunProgress,
     RunTrainer,
+    TrainingProgress,
 )
 from services.orchestrator.settings import OrchestratorSettings
 from services.orchestrator.storage.candidates import CandidateStore
@@ -87,8 +88,9 @@ class RunParts:
             if progress is not None:
                 progress(event, data)
 
+        training = TrainingProgress(self.runs, context, forward=progress)
         return Engine(PhaseTrackingLLM(self.gateway, self.runs, context),
-                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context),
+                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context, progress=training),
                       RecordingRewardChecks(self.reward_checks, dry_run=self.settings.reward_dry_run),
                       DatabaseStepStore(self.db, self.artifact_root), self.artifact_root,
                       progress=on_progress, should_stop=should_stop)
@@ -192,15 +194,16 @@ def llm_estimate(parts: RunParts, spec: RunSpec):
     return estimate(spec, token_history(parts.db))
 
 
-def record_estimate(parts: RunParts, run_id: str, spec: RunSpec):
-    """Estimate the run's LLM use and keep it with the run (event `llm_estimate`, shown in its detail)."""
+def create_run(parts: RunParts, spec: RunSpec, run_id: str | None = None):
+    """A queued run, its estimated LLM use stored with it (event `llm_estimate`, shown in its detail)."""
+    from services.orchestrator.engine.engine import candidate_budget
+
     try:
-        found = llm_estimate(parts, spec)
+        events = [("llm_estimate", llm_estimate(parts, spec).model_dump(mode="json"))]
     except Exception:  # an estimate is a courtesy: never the reason a run is not created
-        logger.exception("run %s: could not estimate its LLM use", run_id)
-        return None
-    parts.runs.event(run_id, "llm_estimate", found.model_dump(mode="json"))
-    return found
+        logger.exception("could not estimate the LLM use of a %s run", spec.method.value)
+        events = []
+    return parts.runs.create(spec, candidate_budget(spec), run_id=run_id, events=events)
 
 
 # ---- carrying out one run ----------------------------------------------------------------------------
@@ -250,8 +253,6 @@ def run_in_foreground(parts: RunParts, spec: RunSpec, run_id: str, *, resume: bo
                       progress: Progress | None = None, heartbeat_s: float | None = None) -> RunOutcome | None:
     """`d2c run`: create (or, with `resume`, reopen) run `run_id` in the database and carry it out in this
     process, keeping its lease alive so that a `d2c serve` on the same database never takes it over."""
-    from services.orchestrator.engine.engine import candidate_budget
-
     runs = parts.runs
     if resume:
         run = runs.get(run_id)
@@ -262,8 +263,7 @@ def run_in_foreground(parts: RunParts, spec: RunSpec, run_id: str, *, resume: bo
         if run.state is not RunState.QUEUED:
             runs.resume(run_id)
     else:
-        runs.create(spec, candidate_budget(spec), run_id=run_id)
-        record_estimate(parts, run_id, spec)
+        create_run(parts, spec, run_id)
     owner = new_owner("cli")
     if run_id not in runs.claim(owner, 1, only=run_id):
         raise RunBusy(f"run {run_id!r} was taken by another executor")

@@ -1,5 +1,12 @@
 """Progress events of a training, light on purpose: the trainer's caller (the API server, a driver of
-the Ray cluster) receives them from a trainer process and must not import JAX to read them."""
+the Ray cluster) receives them from a trainer process and must not import JAX to read them.
+
+A candidate goes through compiling → training → evaluating → writing → done. `elapsed_s` runs from
+the start of the trainer's work on the request; `steps` are environment steps taken so far (0 until
+the trainer can tell: a batched program reports them when it returns, or at its segment boundaries);
+`cache_hit` is set once the program is ready: True when the persistent compilation cache (or this
+process's own cache) served it, False when XLA compiled it, None when the trainer cannot tell.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +16,7 @@ from typing import Literal
 from pydantic import BaseModel
 
 Phase = Literal["compiling", "training", "evaluating", "writing", "done"]
+PHASES: tuple[Phase, ...] = ("compiling", "training", "evaluating", "writing", "done")
 
 
 class ProgressEvent(BaseModel):
@@ -18,6 +26,14 @@ class ProgressEvent(BaseModel):
     total_steps: int
     elapsed_s: float
     steps_per_second: float | None = None
+    cache_hit: bool | None = None
+
+    @property
+    def eta_s(self) -> float | None:
+        """Seconds of training left at the current rate (None: no rate yet, or not training)."""
+        if self.phase != "training" or not self.steps_per_second or self.steps <= 0:
+            return None
+        return max(self.total_steps - self.steps, 0) / self.steps_per_second
 
 
 ProgressFn = Callable[[ProgressEvent], None]

@@ -195,7 +195,9 @@ def test_a_queued_run_cancels_at_once_and_events_tell_the_story(make_service, cl
     response = client.post(f"/api/runs/{run_id}/cancel")
     assert response.json()["state"] == "cancelled" and response.json()["finished_at"] is not None
     events = client.get(f"/api/runs/{run_id}/events").json()
-    assert [e["data"]["state"] for e in events["events"]] == ["queued", "cancelled"]
+    assert [(e["kind"], e["data"].get("state")) for e in events["events"]] == [
+        ("state", "queued"), ("llm_estimate", None), ("state", "cancelled")]
+    assert events["events"][1]["data"]["requests_per_round"] == [14, 14]  # 2 designs x 1 reward, 4 judges
     later = client.get(f"/api/runs/{run_id}/events?after={events['next_after']}").json()
     assert later["events"] == [] and later["next_after"] == events["next_after"]
 

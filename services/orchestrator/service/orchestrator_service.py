@@ -11,13 +11,12 @@ import logging
 from pathlib import Path
 
 from services.llm_gateway import GatewaySettings
-from services.orchestrator.engine.engine import candidate_budget
 from services.orchestrator.engine.ports import TrainerPort
 from services.orchestrator.engine.spec import RunSpec
 from services.orchestrator.service.executor import RunExecutor
 from services.orchestrator.settings import OrchestratorSettings
 from services.orchestrator.storage.tables import Run
-from services.orchestrator.wiring import check_llm, execute_run, open_parts, record_estimate
+from services.orchestrator.wiring import check_llm, create_run, execute_run, open_parts
 
 logger = logging.getLogger("d2c.service")
 
@@ -62,8 +61,7 @@ class OrchestratorService:
                 check_llm(self.parts.preflight, spec.llm, self.redactor)  # the key and the model, before the run exists (cached)
             except GatewayConfigError as exc:
                 raise SubmissionError("llm", spec.llm, self.redactor.scrub(str(exc))) from None
-        run = self.runs.create(spec, candidate_budget(spec))
-        record_estimate(self.parts, run.id, spec)
+        run = create_run(self.parts, spec)
         logger.info("run %s: queued (%s on %s, %d x %d x %d, budget %s)", run.id, spec.method.value, spec.task,
                     spec.rounds, spec.designs, spec.rewards, spec.budget)
         self.executor.wake()

@@ -58,7 +58,10 @@ class RunStore:
         self.db = db
 
     # ---- create and read -----------------------------------------------------------------------
-    def create(self, spec: RunSpec, candidate_budget: int, run_id: str | None = None) -> Run:
+    def create(self, spec: RunSpec, candidate_budget: int, run_id: str | None = None,
+               events: Sequence[tuple[str, dict]] = ()) -> Run:
+        """A queued run; `events` (kind, data) are stored with it, in the same transaction (an executor that
+        claims the run at once already finds them)."""
         run_id = run_id or new_run_id()
         now = utcnow()
         run = Run(id=run_id, state=RunState.QUEUED, task=spec.task, method=spec.method.value, rounds=spec.rounds,
@@ -70,6 +73,8 @@ class RunStore:
             session.add(run)
             session.flush()
             add_event(session, run_id, "state", {"state": RunState.QUEUED.value})
+            for kind, data in events:
+                add_event(session, run_id, kind, data)
         return run
 
     def get(self, run_id: str) -> Run:

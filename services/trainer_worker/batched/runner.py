@@ -324,10 +324,12 @@ class BatchRun:
     calls: list[BatchTiming]
 
 
-def _emit(progress, p: PreparedJob, phase: str, steps: int, started: float) -> None:
+def _emit(progress, p: PreparedJob, phase: str, steps: int, started: float, cache_hit: bool | None = None,
+          steps_per_second: float | None = None) -> None:
     if progress is not None:
         progress(training.ProgressEvent(candidate_id=p.job.candidate_id, phase=phase, steps=steps,
-                                        total_steps=p.hp.expected_env_steps(), elapsed_s=time.perf_counter() - started))
+                                        total_steps=p.hp.expected_env_steps(), elapsed_s=time.perf_counter() - started,
+                                        cache_hit=cache_hit, steps_per_second=steps_per_second))
 
 
 def divergence(out: Outputs) -> str | None:
@@ -360,12 +362,14 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
         _emit(progress, p, "compiling", 0, started)
     with CompileCounter() as counter:  # only this program's events count (PROGRAM_NAMES), not small helpers
         compiled, compile_s = compiled_program(task.name, hp, table, inputs, eval_batch)
+        name = PROGRAM_NAMES[hp.algorithm]
+        # Served by this process's cache (no compile at all) or by the persistent cache (loaded, not compiled).
+        cache_hit = compile_s == 0.0 or (counter.cache_loads(name) > 0 and counter.compiles(name) == 0)
         for p in chunk:
-            _emit(progress, p, "training", 0, started)
+            _emit(progress, p, "training", 0, started, cache_hit=cache_hit)
         run_start = time.perf_counter()
         outputs = jax.device_get(jax.block_until_ready(compiled.executable(inputs)))
         ended = time.perf_counter()
-    name = PROGRAM_NAMES[hp.algorithm]
     timing = BatchTiming(started=started, compile_s=compile_s, run_s=ended - run_start,
                          width=width, candidates=len(chunk), fingerprint=compiled.fingerprint,
                          algorithm=hp.algorithm, ended=ended,
@@ -381,11 +385,13 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
             diverged[p.job.candidate_id] = why
             results.append(None)
             continue
-        _emit(progress, p, "writing", hp.expected_env_steps(), started)
+        taken = env_steps(out.env_steps)
+        _emit(progress, p, "writing", taken, started, cache_hit=cache_hit,
+              steps_per_second=taken / timing.run_s if timing.run_s > 0 else None)
         result = write_result(p, out, curve_steps=compiled.program.curve_steps(),
                               reward_keys=table.keys_of(table.index(p.reward.sha256)),
                               template_env=template_env(task.name), timing=timing)
-        _emit(progress, p, "done", result.steps.actual, started)
+        _emit(progress, p, "done", result.steps.actual, started, cache_hit=cache_hit)
         results.append(result)
     return results, diverged, timing
 
