@@ -100,6 +100,11 @@ def test_a_round_trains_as_one_program_in_a_trainer_process(first_round):
     assert sorted(first_round["started"]) == [("a0", "batched-0"), ("a1", "batched-0")]
     phases = {cid: [e.phase for e in first_round["events"] if e.candidate_id == cid] for cid in results}
     assert phases == {cid: ["compiling", "training", "writing", "done"] for cid in results}
+    # XLA compiled the program (no cache served it): the events say so once it is ready, not while compiling
+    assert {e.phase: e.cache_hit for e in first_round["events"]} == {"compiling": None, "training": False,
+                                                                      "writing": False, "done": False}
+    written = next(e for e in first_round["events"] if e.phase == "writing")
+    assert written.steps == results[written.candidate_id].result.steps.actual and written.steps_per_second > 0
     status = first_round["status"]
     assert (status.id, status.kind, status.busy, status.candidate_ids) == ("batched-0", "batched", False, [])
     assert (status.compiles, status.cache_loads, status.batches, status.batch_width) == (1, 0, 1, 2)
@@ -114,6 +119,7 @@ def test_the_next_round_reuses_the_compiled_program(trainer, first_round, swimme
     for r in second["results"].values():
         assert r.status == "ok", r.error
         assert (r.result.timing.compiles, r.result.timing.cache_loads) == (0, 0)
+    assert {e.cache_hit for e in second["events"] if e.phase == "training"} == {True}  # this process's program
     assert second["results"]["b0"].result.s != first_round["results"]["a0"].result.s
     assert (second["status"].compiles, second["status"].batches) == (1, 2)
 
