@@ -119,8 +119,34 @@ def _missing_resume_database(args) -> None:
                          "of the experiment)")
 
 
+def _check_llm(model: str, out: Path) -> None:
+    """The key and the model of the experiment's searches, before any search is created (docs/gateway.md)."""
+    if model == "offline":
+        return
+    from services.llm_gateway.preflight import ModelUnusable
+    from services.orchestrator.settings import OrchestratorSettings
+    from services.orchestrator.wiring import check_llm, preflight_for
+
+    try:
+        checks = check_llm(preflight_for(OrchestratorSettings(data_dir=out), model=model), model)
+    except ModelUnusable as exc:
+        raise UsageError(f"llm {model}: {exc}") from None
+    for check in checks:
+        print(f"d2c experiment: {check.message}{' (cached verdict)' if check.cached else ''}", file=sys.stderr)
+        if check.warning:
+            print(f"d2c experiment: warning: {check.warning}", file=sys.stderr)
+
+
 def run(args) -> int:
     _missing_resume_database(args)
+    if args.spec_file and not args.resume:
+        from services.orchestrator.experiments.spec import SpecError, parse_spec, read_spec_file
+
+        try:
+            model = parse_spec(read_spec_file(args.spec_file), args.spec_file).llm
+        except SpecError as exc:
+            raise UsageError(str(exc)) from None
+        _check_llm(model, Path(args.out))  # before any folder, database or search exists
     out = Path(args.out)
     created_out = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
@@ -130,6 +156,8 @@ def run(args) -> int:
     try:
         try:
             spec, experiment_id = _spec_and_id(args, db)
+            if args.resume:  # a new experiment's model was checked before the database was opened
+                _check_llm(spec.llm, out)
         except UsageError:  # refused before anything was stored: leave no empty database (or folder) behind
             if created_db:
                 db.dispose()

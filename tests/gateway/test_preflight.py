@@ -192,3 +192,18 @@ def test_d2c_run_exits_1_naming_the_variable_and_leaves_nothing(fake_llm, tmp_pa
     err = capsys.readouterr().err
     assert code == 1 and "refused the key (HTTP 401)" in err and "sk-d2c-wrong-key-123456" not in err
     assert not out.exists() and len(fake_llm.hits) == 1
+
+
+def test_d2c_experiment_checks_the_model_before_any_search(fake_llm, tmp_path, capsys, monkeypatch):
+    for name in ("OPENAI_API_KEY", "D2C_OPENAI_API_KEY", "D2C_LLM__API_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("D2C_LLM__API_BASE", fake_llm.url)
+    spec = tmp_path / "e.toml"
+    spec.write_text(f'name = "x"\ntasks = ["swimmer"]\nmethods = ["d2c"]\nseeds = [0]\nrounds = 1\ndesigns = 1\n'
+                    f'rewards = 1\nbudget = "smoke"\nrepeats = 1\nllm = "{MODEL}"\n')
+    out = tmp_path / "out"
+    code = main(["experiment", "run", str(spec), "--out", str(out), "--no-dry-run"])
+    err = capsys.readouterr().err
+    assert code == 1 and f"d2c experiment: llm {MODEL}: model {MODEL!r} cannot be called: litellm reports missing " \
+                         "OPENAI_API_KEY (set D2C_OPENAI_API_KEY" in err and "Traceback" not in err
+    assert not out.exists() and fake_llm.hits == []
