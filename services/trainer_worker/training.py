@@ -111,10 +111,23 @@ class _Recorder:
     def elapsed(self) -> float:
         return time.perf_counter() - self.started
 
+    counter: CompileCounter | None = None  # the candidate's compilations so far (set when training starts)
+
+    def cache_hit(self) -> bool | None:
+        """Whether the persistent compilation cache served the training's programs: JAX caches only programs
+        that took at least its minimum compile time to build, so any such compile means a miss (None: no
+        compilation seen yet)."""
+        if self.counter is None or not self.counter.events:
+            return None
+        threshold = float(getattr(jax.config, "jax_persistent_cache_min_compile_time_secs", 1.0))
+        missed = any(not e.cache_hit and e.seconds >= threshold for e in self.counter.events)
+        return not missed and self.counter.cache_loads() > 0
+
     def emit(self, phase: Phase, steps: int, sps: float | None = None) -> None:
         if self.progress is not None:
             self.progress(ProgressEvent(candidate_id=self.job.candidate_id, phase=phase, steps=steps,
-                                        total_steps=self.expected, elapsed_s=self.elapsed(), steps_per_second=sps))
+                                        total_steps=self.expected, elapsed_s=self.elapsed(), steps_per_second=sps,
+                                        cache_hit=None if phase == "compiling" else self.cache_hit()))
 
     def on_progress(self, step: int, metrics) -> None:
         step = int(step)
@@ -201,6 +214,7 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
 
     train_env = brax_compat.keep_metric_keys(env)
     with CompileCounter() as compiled:  # every function brax and our evaluator jit for this candidate
+        recorder.counter = compiled
         if hp.algorithm == "ppo":
             make_policy, params, evaluator = _train_ppo(train_env, hp, job.seed, recorder, evaluator_factory)
         else:

@@ -100,6 +100,11 @@ def test_progress_events_arrive_in_order(sac_run):
     assert [e.steps for e in training] == sorted(e.steps for e in training)
     assert training[-1].steps == sac_run["result"].steps.actual == events[-1].total_steps
     assert training[-1].steps_per_second > 0
+    # whether the persistent cache served the programs is known once they are built, never while compiling
+    timing = sac_run["result"].timing
+    assert events[0].cache_hit is None and isinstance(events[-1].cache_hit, bool)
+    if timing.cache_loads == 0:
+        assert {e.cache_hit for e in events[1:]} == {False}
 
 
 def test_a_completed_directory_is_returned_without_training_again(sac_run):
