@@ -63,12 +63,12 @@ def run(args) -> int:
     spec = spec_from_args(args)
     out = Path(args.out)
 
+    from services.llm_gateway.preflight import ModelUnusable
     from services.orchestrator.engine.engine import RunOutcome
     from services.orchestrator.run_outputs import archive_table, write_outputs
     from services.orchestrator.settings import OrchestratorSettings
     from services.orchestrator.storage.database import DatabaseURLError
     from services.orchestrator.storage.runs import RunNotFound, new_run_id
-    from services.llm_gateway.preflight import ModelUnusable
     from services.orchestrator.wiring import (
         RunBusy,
         check_llm,

@@ -91,8 +91,8 @@ def test_unknown_task_and_missing_flags_exit_1(capsys):
                                      ["design", "validate", "--task", "swimer", "--params", "[1]"]])
 def test_a_misspelt_task_is_refused_before_jax_loads(tmp_path, command):
     """The name is checked against the registry's names, which import nothing heavy (seconds otherwise)."""
-    code = ("import sys; from cli.main import main; rc = main(%r); "
-            "print(rc, 'jax' in sys.modules, 'mujoco' in sys.modules)") % (command,)
+    code = (f"import sys; from cli.main import main; rc = main({command!r}); "
+            "print(rc, 'jax' in sys.modules, 'mujoco' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=60,
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     assert done.stdout.split() == ["1", "False", "False"], done.stderr
