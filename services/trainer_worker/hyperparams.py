@@ -21,6 +21,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from shared.tasks import all_tasks
+
 Algorithm = Literal["ppo", "sac"]
 Profile = Literal["paper", "smoke"]
 
@@ -123,29 +125,20 @@ def _sac(**kw) -> SACHyperparams:
     return SACHyperparams(**kw)
 
 
-# The paper's Table "RL training hyperparameters" (Appendix B). `num_evals` (ours) is chosen per task
-# so that brax's whole-epoch arithmetic overshoots num_timesteps least while still drawing a curve:
+def _paper_row(task) -> Hyperparams:
+    """The Task's row of the paper's Table "RL training hyperparameters" (Appendix B), validated."""
+    row = dict(task.paper_training)
+    algorithm = row.pop("algorithm", None)
+    if algorithm not in ("ppo", "sac"):
+        raise ValueError(f"task {task.name!r}: paper_training['algorithm'] = {algorithm!r}; must be 'ppo' or 'sac'")
+    return (_ppo if algorithm == "ppo" else _sac)(**row)
+
+
+# Each Task holds its row (shared/tasks/<name>.py, `paper_training`). `num_evals` (ours) is chosen per
+# task so that brax's whole-epoch arithmetic overshoots num_timesteps least while still drawing a curve:
 # ant 8,028,160 steps (+0.35 %), half_cheetah 5,160,960 (+3.2 %), hopper 400,032, swimmer 350,208,
 # walker2d 500,040 (see expected_env_steps and docs/training.md).
-PAPER: dict[str, Hyperparams] = {
-    "ant": _ppo(num_timesteps=8_000_000, episode_length=450, action_repeat=1, discounting=0.97,
-                reward_scaling=25.0, learning_rate=3e-4, num_envs=256, batch_size=512, unroll_length=5,
-                num_minibatches=8, num_updates_per_batch=4, entropy_cost=0.01, num_evals=9),
-    "half_cheetah": _ppo(num_timesteps=5_000_000, episode_length=400, action_repeat=1, discounting=0.95,
-                         reward_scaling=3.0, learning_rate=3e-4, num_envs=128, batch_size=512, unroll_length=15,
-                         num_minibatches=16, num_updates_per_batch=8, entropy_cost=0.001, num_evals=8),
-    "hopper": _sac(num_timesteps=400_000, episode_length=800, action_repeat=1, discounting=0.997,
-                   reward_scaling=30.0, learning_rate=6e-4, num_envs=12, batch_size=48,
-                   normalize_observations=True, min_replay_size=2048, max_replay_size=50_000,
-                   grad_updates_per_step=3, max_devices_per_host=1),
-    "swimmer": _ppo(num_timesteps=350_000, episode_length=600, action_repeat=1, discounting=0.97,
-                    reward_scaling=5.0, learning_rate=3e-4, num_envs=128, batch_size=128, unroll_length=6,
-                    num_minibatches=8, num_updates_per_batch=4, entropy_cost=0.001, num_evals=20),
-    "walker2d": _sac(num_timesteps=500_000, episode_length=1000, action_repeat=1, discounting=0.997,
-                     reward_scaling=5.0, learning_rate=6e-4, num_envs=12, batch_size=48,
-                     normalize_observations=True, min_replay_size=4096, max_replay_size=65_536,
-                     grad_updates_per_step=3, max_devices_per_host=1),
-}
+PAPER: dict[str, Hyperparams] = {task.name: _paper_row(task) for task in all_tasks()}
 
 # Sizes of the smoke profile: one candidate in seconds of training on a CPU.
 SMOKE_SIZES: dict[Algorithm, dict[str, Any]] = {

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 
 import jax
@@ -122,6 +124,9 @@ def _up_z(quat: jax.Array) -> jax.Array:
 class AntTask(Task):
     name = "ant"
     title = "Ant"
+    paper_training = MappingProxyType(dict(algorithm="ppo", num_timesteps=8_000_000, episode_length=450, action_repeat=1, discounting=0.97,
+                          reward_scaling=25.0, learning_rate=3e-4, num_envs=256, batch_size=512, unroll_length=5,
+                          num_minibatches=8, num_updates_per_batch=4, entropy_cost=0.01, num_evals=9))
     description = ("make the ant quadruped run forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = AntDesignSpace()

@@ -8,9 +8,12 @@ observation layout the control agent is shown).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from importlib import resources
+from types import MappingProxyType
+from typing import Any
 
 import jax
 import jax.numpy as jp
@@ -111,6 +114,12 @@ class Task(ABC):
     render_elevation: float = -15.0
     # Whether the evaluation score's 3-D variant includes height (all but the swimmer, as published).
     score_3d_includes_height: bool = True
+    # The objectives of the task's Pareto hypervolume, in order (the paper's Sec. 5.3: 3-D where
+    # stability informs; HalfCheetah and Swimmer use 2-D).
+    hypervolume_objectives: tuple[str, ...] = ("distance", "stability", "efficiency")
+    # The paper's row of Table "RL training hyperparameters" (Appendix B) plus `algorithm` and our
+    # `num_evals`: services/trainer_worker/hyperparams.py builds the training profiles from it.
+    paper_training: Mapping[str, Any] = MappingProxyType({})
 
     # ---- derived ------------------------------------------------------------------------------
     @property

@@ -39,6 +39,8 @@ ffoot -3.1..-0.3 rad) and made every geom collide; we keep the stock ranges and 
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import math
 
 import jax
@@ -221,6 +223,11 @@ class HalfCheetahDesignSpace(DesignSpace):
 class HalfCheetahTask(Task):
     name = "half_cheetah"
     title = "HalfCheetah"
+    paper_training = MappingProxyType(dict(algorithm="ppo", num_timesteps=5_000_000, episode_length=400, action_repeat=1,
+                          discounting=0.95, reward_scaling=3.0, learning_rate=3e-4, num_envs=128, batch_size=512,
+                          unroll_length=15, num_minibatches=16, num_updates_per_batch=8, entropy_cost=0.001,
+                          num_evals=8))
+    hypervolume_objectives = ("distance", "efficiency")  # stability is uninformative (Sec. 5.3)
     description = ("make the planar half-cheetah run forward, in the positive x direction, as fast and as far "
                    "as possible")
     design_space = HalfCheetahDesignSpace()

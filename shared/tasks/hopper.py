@@ -19,6 +19,8 @@ floor) rather than the stock 1.25 (foot 40 mm above it).
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import jax
 import jax.numpy as jp
 from lxml import etree
@@ -289,6 +291,10 @@ HOPPER_JOINTS = "thigh_joint (hip), leg_joint (knee), foot_joint (ankle)"
 class HopperTask(PlanarLegTask):
     name = "hopper"
     title = "Hopper"
+    paper_training = MappingProxyType(dict(algorithm="sac", num_timesteps=400_000, episode_length=800, action_repeat=1, discounting=0.997,
+                          reward_scaling=30.0, learning_rate=6e-4, num_envs=12, batch_size=48,
+                          normalize_observations=True, min_replay_size=2048, max_replay_size=50_000,
+                          grad_updates_per_step=3, max_devices_per_host=1))
     description = ("make the one-legged hopper hop forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = HopperDesignSpace()

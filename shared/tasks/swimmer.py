@@ -28,6 +28,8 @@ stock placement is kept so that the default design's bodies, joints and geoms ar
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import jax
 import jax.numpy as jp
 from lxml import etree
@@ -101,6 +103,10 @@ class SwimmerDesignSpace(DesignSpace):
 class SwimmerTask(Task):
     name = "swimmer"
     title = "Swimmer"
+    paper_training = MappingProxyType(dict(algorithm="ppo", num_timesteps=350_000, episode_length=600, action_repeat=1, discounting=0.97,
+                          reward_scaling=5.0, learning_rate=3e-4, num_envs=128, batch_size=128, unroll_length=6,
+                          num_minibatches=8, num_updates_per_batch=4, entropy_cost=0.001, num_evals=20))
+    hypervolume_objectives = ("distance", "efficiency")  # stability is uninformative (Sec. 5.3)
     description = ("make the three-link swimmer swim forward through the fluid, in the positive x direction, "
                    "as fast and as far as possible")
     design_space = SwimmerDesignSpace()

@@ -16,6 +16,8 @@ The floor rule starts the default torso centre at z = 1.212 instead of the stock
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import jax
 import jax.numpy as jp
 from lxml import etree
@@ -76,6 +78,10 @@ WALKER_JOINTS = ("thigh_joint, leg_joint, foot_joint (right hip, knee, ankle), t
 class Walker2dTask(PlanarLegTask):
     name = "walker2d"
     title = "Walker2D"
+    paper_training = MappingProxyType(dict(algorithm="sac", num_timesteps=500_000, episode_length=1000, action_repeat=1, discounting=0.997,
+                          reward_scaling=5.0, learning_rate=6e-4, num_envs=12, batch_size=48,
+                          normalize_observations=True, min_replay_size=4096, max_replay_size=65_536,
+                          grad_updates_per_step=3, max_devices_per_host=1))
     description = ("make the two-legged walker walk forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = Walker2dDesignSpace()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from services.orchestrator.analysis.hypervolume import (
-    DIMENSIONS,
+    dimensions,
     Bounds,
     hypervolume,
     normalisation_bounds,
@@ -93,8 +93,12 @@ def metrics(score, upright=1.0, fall=0.0, epm=2.0):
 
 
 def test_objectives_per_task():
-    assert DIMENSIONS["ant"] == ("distance", "stability", "efficiency")
-    assert DIMENSIONS["swimmer"] == ("distance", "efficiency")
+    for task in ("ant", "hopper", "walker2d"):  # the paper's 3-D tasks; the others' stability is uninformative
+        assert dimensions(task) == ("distance", "stability", "efficiency")
+    for task in ("half_cheetah", "swimmer"):
+        assert dimensions(task) == ("distance", "efficiency")
+    with pytest.raises(ValueError, match="'crab' has no hypervolume objectives"):
+        dimensions("crab")
     assert objectives(metrics(100.0, upright=0.8, fall=0.25, epm=4.0), "hopper") == pytest.approx((100.0, 0.6, 0.25))
     assert objectives(metrics(100.0, epm=4.0), "half_cheetah") == pytest.approx((100.0, 0.25))
     # No energy_per_metre: the body barely moved -> efficiency 0. Upside down clips to 0 stability.

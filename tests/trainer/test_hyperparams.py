@@ -107,3 +107,16 @@ def test_sac_replay_rules_and_algorithm_is_fixed():
         resolve("hopper", Budget(overrides={"algorithm": "ppo"}))
     with pytest.raises(HyperparamsError, match="no hyperparameters for task 'crab'"):
         resolve("crab")
+
+
+def test_the_paper_profile_is_read_from_each_task():
+    from types import SimpleNamespace
+
+    from services.trainer_worker.hyperparams import _paper_row
+    from shared.tasks import all_tasks
+
+    for task in all_tasks():  # the table lives on the Task: a sixth task brings its own row
+        assert PAPER[task.name] == _paper_row(task)
+        assert PAPER[task.name].algorithm == task.paper_training["algorithm"]
+    with pytest.raises(ValueError, match=r"task 'crab': paper_training\['algorithm'\] = 'td3'; must be 'ppo' or 'sac'"):
+        _paper_row(SimpleNamespace(name="crab", paper_training={"algorithm": "td3"}))

@@ -16,21 +16,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-# Which objectives each task's hypervolume uses (the paper's 3-D vs 2-D split), in this order.
-DIMENSIONS: dict[str, tuple[str, ...]] = {
-    "ant": ("distance", "stability", "efficiency"),
-    "hopper": ("distance", "stability", "efficiency"),
-    "walker2d": ("distance", "stability", "efficiency"),
-    "half_cheetah": ("distance", "efficiency"),
-    "swimmer": ("distance", "efficiency"),
-}
+def dimensions(task: str) -> tuple[str, ...]:
+    """The objectives of `task`'s hypervolume, in order: the Task's `hypervolume_objectives` (the paper's
+    3-D vs 2-D split)."""
+    from shared.tasks import UnknownTask, get_task
 
-
-def _dimensions(task: str) -> tuple[str, ...]:
     try:
-        return DIMENSIONS[task]
-    except KeyError:
-        raise ValueError(f"task {task!r} has no hypervolume objectives; known tasks: {sorted(DIMENSIONS)}") from None
+        return tuple(get_task(task).hypervolume_objectives)
+    except UnknownTask as exc:
+        raise ValueError(f"task {task!r} has no hypervolume objectives: {exc}") from None
 
 
 def _finite(metrics: Mapping[str, Any], key: str) -> float:
@@ -78,8 +72,8 @@ _OBJECTIVES = {"distance": distance, "stability": stability, "efficiency": effic
 
 
 def objectives(metrics: Mapping[str, float], task: str) -> tuple[float, ...]:
-    """The raw (unnormalised) objective vector of one trained candidate, in `DIMENSIONS[task]` order."""
-    return tuple(_OBJECTIVES[name](metrics) for name in _dimensions(task))
+    """The raw (unnormalised) objective vector of one trained candidate, in `dimensions(task)` order."""
+    return tuple(_OBJECTIVES[name](metrics) for name in dimensions(task))
 
 
 def _points(points: Iterable[Sequence[float]] | np.ndarray, name: str = "points") -> np.ndarray:
@@ -163,7 +157,7 @@ class Bounds:
 
     @property
     def names(self) -> tuple[str, ...]:
-        return _dimensions(self.task)
+        return dimensions(self.task)
 
     def normalise(self, point: Sequence[float], atol: float = 1e-9) -> tuple[float, ...]:
         """(x − lower) / (upper − lower) per objective; 1.0 on an axis where upper == lower.
@@ -226,7 +220,7 @@ def normalisation_bounds(runs: Iterable[Iterable[Any]], task: str,
     """
     if lower not in ("zero", "observed"):
         raise ValueError(f"lower must be 'zero' or 'observed', got {lower!r}")
-    names = _dimensions(task)
+    names = dimensions(task)
     points = [p for run in runs for p in run_objectives(run, task)]
     if not points:
         return Bounds(task=task, lower=(0.0,) * len(names), upper=(0.0,) * len(names))
@@ -246,4 +240,4 @@ def run_hypervolume(metric_dicts: Iterable[Any], task: str, bounds: Bounds) -> f
     points = [bounds.normalise(p) for p in run_objectives(metric_dicts, task)]
     if not points:
         return 0.0
-    return hypervolume(points, (0.0,) * len(_dimensions(task)))
+    return hypervolume(points, (0.0,) * len(dimensions(task)))

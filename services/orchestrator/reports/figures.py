@@ -36,8 +36,6 @@ METHOD_LABELS = {
     "d2c": "D2C", "zero_shot": "zero-shot", "single_agent": "single-agent", "thesis_only": "thesis-only",
     "no_judges": "no judges", "eureka": "Eureka", "bo": "BO", "robomore": "RoboMoRe", "default": "Default",
 }
-TASK_LABELS = {"ant": "Ant", "half_cheetah": "HalfCheetah", "hopper": "Hopper", "swimmer": "Swimmer",
-               "walker2d": "Walker2D"}
 # Reference lines are dashed, as in the paper; zero-shot's longer dashes tell it from Default's.
 ZERO_SHOT_DASHES = (0, (7, 3))
 _EXTRA_COLOURS = ["#17becf", "#bcbd22", "#e377c2", "#8c564b", "#9467bd"]
@@ -54,7 +52,10 @@ def method_label(method: str) -> str:
 
 
 def task_label(task: str) -> str:
-    return TASK_LABELS.get(task, task)
+    """The Task's title (the paper's label), or the name itself for a task this version does not know."""
+    from shared.tasks import TASK_NAMES, get_task
+
+    return get_task(task).title if task in TASK_NAMES else task
 
 
 def method_colour(method: str, order: Sequence[str] = ()) -> str:

@@ -647,7 +647,7 @@ def _search_candidates(stored, search) -> list[CandidateRecord] | None:
 
 
 def _hypervolume_section(results, methods: list[str], stored) -> Section:
-    from services.orchestrator.analysis.hypervolume import DIMENSIONS, normalisation_bounds, run_hypervolume
+    from services.orchestrator.analysis.hypervolume import dimensions, normalisation_bounds, run_hypervolume
 
     section = Section("Pareto hypervolume")
     if stored is None:
@@ -669,7 +669,7 @@ def _hypervolume_section(results, methods: list[str], stored) -> Section:
             m, sd, n = fig.mean_std([v for (meth, _), v in values.items() if meth == method])
             if n:
                 mean[(task, method)], std[(task, method)] = m, sd
-                rows.append([fig.task_label(task), " × ".join(DIMENSIONS[task]), fig.method_label(method), str(n),
+                rows.append([fig.task_label(task), " × ".join(dimensions(task)), fig.method_label(method), str(n),
                              f"{m:.3f}", f"{sd:.3f}"])
     for problem in problems:
         section.blocks.append(Note(f"hypervolume not computed for {problem}"))
@@ -680,7 +680,7 @@ def _hypervolume_section(results, methods: list[str], stored) -> Section:
     section.blocks.append(Figure("hypervolume", fig.grouped_bars_figure(
         tasks, methods, mean, std, ylabel="hypervolume (normalised objectives)",
         title="Pareto hypervolume of each search's candidates (mean ± std over seeds)", allow_break=False,
-        group_labels={t: f"{fig.task_label(t)} ({len(DIMENSIONS[t])}-D)" for t in tasks}),
+        group_labels={t: f"{fig.task_label(t)} ({len(dimensions(t))}-D)" for t in tasks}),
         "Exact hypervolume of the candidates' (distance, stability, efficiency) points — 3-D where stability is "
         "informative, 2-D (distance, efficiency) otherwise — each objective scaled by its largest value over every "
         "search of the task, reference point at 0."))
