@@ -179,14 +179,13 @@ def _package_version() -> str:
 
 def ray_executable() -> str:
     """The `ray` command of this interpreter's environment (its Ray must be the cluster's version)."""
-    beside = Path(sys.executable).with_name("ray")
-    if beside.is_file() and os.access(beside, os.X_OK):
-        return str(beside)
-    found = shutil.which("ray")
-    if not found:
-        raise UsageError("the `ray` command is not installed beside this Python or on PATH; install the project's "
-                         "lock file (requirements.lock) first")
-    return found
+    from services.trainer_worker.ray_runtime import RayRuntimeError
+    from services.trainer_worker.ray_runtime import ray_executable as beside_this_python
+
+    try:
+        return beside_this_python()
+    except RayRuntimeError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def node_environment(environ: Mapping[str, str], pass_env: Sequence[str] = ()

@@ -18,23 +18,23 @@ re-dispatch of a lost actor's *unfinished* candidates, attempts counted per cand
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 from services.trainer_worker.job import TrainingJob
 from services.trainer_worker.pool import DispatchInfo, RayTrainerPool
 from services.trainer_worker.pool_result import PoolResult
 from services.trainer_worker.progress import ProgressFn
 from services.trainer_worker.trainers import (
+    CheckedSubmit,
     OnStart,
     TrainerSettings,
     WorkerStats,
     WorkerStatus,
-    check_unique,
     plan_batches,
 )
 
 
-class RayTrainer:
+class RayTrainer(CheckedSubmit):
     def __init__(self, settings: TrainerSettings | None = None):
         settings = settings if settings is not None else TrainerSettings(kind="ray")
         if settings.kind != "ray":
@@ -79,13 +79,7 @@ class RayTrainer:
         elif message.type == "batch":
             self._stats[slot].update(batch_width=message.width)
 
-    # ---- the interface --------------------------------------------------------------------------------------
-    def submit(self, jobs: Sequence[TrainingJob], *, on_start: OnStart | None = None,
-               progress: ProgressFn | None = None) -> Iterator[PoolResult]:
-        jobs = list(jobs)
-        check_unique(jobs)
-        return self._submit(jobs, on_start, progress)
-
+    # ---- the interface (submit: CheckedSubmit) ---------------------------------------------------------------
     def _submit(self, jobs: list[TrainingJob], on_start: OnStart | None,
                 progress: ProgressFn | None) -> Iterator[PoolResult]:
         with self._turn:

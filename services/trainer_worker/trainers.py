@@ -233,7 +233,21 @@ class WorkerStats:
 
 
 # ---- the trainer-process kinds -----------------------------------------------------------------------------
-class ProcessTrainer:
+class CheckedSubmit:
+    """`submit` refuses a list with a candidate id twice, then hands it to the trainer's `_submit`."""
+
+    def submit(self, jobs: Sequence[TrainingJob], *, on_start: OnStart | None = None,
+               progress: ProgressFn | None = None) -> Iterator[PoolResult]:
+        jobs = list(jobs)
+        check_unique(jobs)
+        return self._submit(jobs, on_start, progress)
+
+    def _submit(self, jobs: list[TrainingJob], on_start: OnStart | None,
+                progress: ProgressFn | None) -> Iterator[PoolResult]:
+        raise NotImplementedError
+
+
+class ProcessTrainer(CheckedSubmit):
     """BatchedTrainer and LocalTrainer: one long-lived trainer process (services.trainer_worker.trainer_process).
 
     A candidate past its limit is ended by killing the process's group; the candidates of that batch
@@ -293,12 +307,6 @@ class ProcessTrainer:
             return self._ready_process().describe()
 
     # ---- jobs -------------------------------------------------------------------------------------------------
-    def submit(self, jobs: Sequence[TrainingJob], *, on_start: OnStart | None = None,
-               progress: ProgressFn | None = None) -> Iterator[PoolResult]:
-        jobs = list(jobs)
-        check_unique(jobs)
-        return self._submit(jobs, on_start, progress)
-
     def _submit(self, jobs: list[TrainingJob], on_start: OnStart | None,
                 progress: ProgressFn | None) -> Iterator[PoolResult]:
         with self._turn:
