@@ -39,9 +39,8 @@ ffoot -3.1..-0.3 rad) and made every geom collide; we keep the stock ranges and 
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
 import math
+from types import MappingProxyType
 
 import jax
 import jax.numpy as jp

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from services.orchestrator.analysis.hypervolume import (
-    dimensions,
     Bounds,
+    dimensions,
     hypervolume,
     normalisation_bounds,
     objectives,

@@ -16,6 +16,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+
 def dimensions(task: str) -> tuple[str, ...]:
     """The objectives of `task`'s hypervolume, in order: the Task's `hypervolume_objectives` (the paper's
     3-D vs 2-D split)."""
