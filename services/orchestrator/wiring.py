@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.llm_gateway import Gateway, GatewaySettings
+from services.llm_gateway.preflight import ModelCheck, ModelUnusable, Preflight
 from services.llm_gateway.redaction import Redactor
 from services.orchestrator.engine.engine import Engine, RunCancelled, RunOutcome
 from services.orchestrator.engine.ports import LLMPort, TrainerPort
@@ -34,6 +35,7 @@ from services.orchestrator.run_adapters import (
     RunContext,
     RunProgress,
     RunTrainer,
+    TrainingProgress,
 )
 from services.orchestrator.settings import OrchestratorSettings
 from services.orchestrator.storage.candidates import CandidateStore
@@ -68,6 +70,7 @@ class RunParts:
     gateway_settings: GatewaySettings
     trainer: TrainerBackend
     redactor: Redactor
+    preflight: Preflight | None = None
 
     @property
     def artifact_root(self) -> Path:
@@ -85,8 +88,9 @@ class RunParts:
             if progress is not None:
                 progress(event, data)
 
+        training = TrainingProgress(self.runs, context, forward=progress)
         return Engine(PhaseTrackingLLM(self.gateway, self.runs, context),
-                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context),
+                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context, progress=training),
                       RecordingRewardChecks(self.reward_checks, dry_run=self.settings.reward_dry_run),
                       DatabaseStepStore(self.db, self.artifact_root), self.artifact_root,
                       progress=on_progress, should_stop=should_stop)
@@ -147,9 +151,59 @@ def open_parts(settings: OrchestratorSettings, *, gateway_settings: GatewaySetti
     except BaseException:
         db.dispose()
         raise
+    preflight = preflight_for(settings, gateway_settings)
     return RunParts(settings=settings, db=db, runs=RunStore(db), candidates=CandidateStore(db, settings.artifact_root),
                     reward_checks=RewardCheckStore(db), gateway=gateway, gateway_settings=gateway_settings,
-                    trainer=backend, redactor=redactor)
+                    trainer=backend, redactor=redactor, preflight=preflight)
+
+
+# ---- before a run is created -------------------------------------------------------------------------
+PREFLIGHT_FILE = "llm_preflight.json"
+
+
+def preflight_for(settings: OrchestratorSettings, gateway_settings: GatewaySettings | None = None,
+                  model: str | None = None) -> Preflight | None:
+    """The model preflight of these settings (None when D2C_LLM__PREFLIGHT=false); its verdicts are cached in
+    the data folder (PREFLIGHT_FILE), where that folder exists."""
+    if gateway_settings is None:
+        gateway_settings = gateway_settings_for(settings, model=model)
+    if not gateway_settings.llm.preflight:
+        return None
+    return Preflight(gateway_settings, cache_path=Path(settings.data_dir) / PREFLIGHT_FILE)
+
+
+def check_llm(preflight: Preflight | None, model: str, redactor: Redactor | None = None) -> list[ModelCheck]:
+    """The preflight of `model` (and its fallbacks, until one passes): docs/gateway.md, "Preflight". Raises
+    ModelUnusable (its message names the missing variable or the failing model) when none is usable; the
+    offline agents, and D2C_LLM__PREFLIGHT=false (preflight None), skip it."""
+    if preflight is None or model == "offline":
+        return []
+    try:
+        return preflight.check_chain(model)
+    except ModelUnusable as exc:
+        if redactor is None:
+            raise
+        raise ModelUnusable([c.model_copy(update={"message": redactor.scrub(c.message)})
+                             for c in exc.checks]) from None
+
+
+def llm_estimate(parts: RunParts, spec: RunSpec):
+    """The run's estimated LLM use (services/orchestrator/llm_budget.py), from this database's ledger history."""
+    from services.orchestrator.llm_budget import estimate, token_history
+
+    return estimate(spec, token_history(parts.db))
+
+
+def create_run(parts: RunParts, spec: RunSpec, run_id: str | None = None):
+    """A queued run, its estimated LLM use stored with it (event `llm_estimate`, shown in its detail)."""
+    from services.orchestrator.engine.engine import candidate_budget
+
+    try:
+        events = [("llm_estimate", llm_estimate(parts, spec).model_dump(mode="json"))]
+    except Exception:  # an estimate is a courtesy: never the reason a run is not created
+        logger.exception("could not estimate the LLM use of a %s run", spec.method.value)
+        events = []
+    return parts.runs.create(spec, candidate_budget(spec), run_id=run_id, events=events)
 
 
 # ---- carrying out one run ----------------------------------------------------------------------------
@@ -199,8 +253,6 @@ def run_in_foreground(parts: RunParts, spec: RunSpec, run_id: str, *, resume: bo
                       progress: Progress | None = None, heartbeat_s: float | None = None) -> RunOutcome | None:
     """`d2c run`: create (or, with `resume`, reopen) run `run_id` in the database and carry it out in this
     process, keeping its lease alive so that a `d2c serve` on the same database never takes it over."""
-    from services.orchestrator.engine.engine import candidate_budget
-
     runs = parts.runs
     if resume:
         run = runs.get(run_id)
@@ -211,7 +263,7 @@ def run_in_foreground(parts: RunParts, spec: RunSpec, run_id: str, *, resume: bo
         if run.state is not RunState.QUEUED:
             runs.resume(run_id)
     else:
-        runs.create(spec, candidate_budget(spec), run_id=run_id)
+        create_run(parts, spec, run_id)
     owner = new_owner("cli")
     if run_id not in runs.claim(owner, 1, only=run_id):
         raise RunBusy(f"run {run_id!r} was taken by another executor")
