@@ -14,7 +14,8 @@ import sys
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.demo", "cli.stats",
-                   "cli.serve", "cli.worker", "cli.experiment", "cli.report", "cli.db", "cli.llm_local")
+                   "cli.serve", "cli.worker", "cli.experiment", "cli.report", "cli.db", "cli.llm_local",
+                   "cli.render_rollout")
 
 
 class UsageError(Exception):

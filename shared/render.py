@@ -8,6 +8,7 @@ OSMesa (libosmesa6) instead.
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,6 +21,22 @@ from shared.tasks.base import Task  # noqa: E402
 
 class RenderError(RuntimeError):
     pass
+
+
+# One OpenGL context at a time in a process (the API's pictures and videos render from request threads).
+RENDER_LOCK = threading.RLock()
+
+
+def make_renderer(model, width: int, height: int):
+    """mujoco.Renderer for `model`, or RenderError naming the backend and what to install."""
+    import mujoco
+
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # the GL backend is missing or broken
+        raise RenderError(
+            f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {exc}. Install Mesa's "
+            "EGL (apt-get install libegl1 libgl1-mesa-dri) or set MUJOCO_GL=osmesa with libosmesa6") from exc
 
 
 def render_design(task: Task, params: Sequence[float], width: int = 640, height: int = 480) -> np.ndarray:
@@ -42,17 +59,13 @@ def render_design(task: Task, params: Sequence[float], width: int = 640, height:
     camera.distance = max(1.2, 3.2 * extent)
     camera.azimuth = task.render_azimuth
     camera.elevation = task.render_elevation
-    try:
-        renderer = mujoco.Renderer(model, height=height, width=width)
-    except Exception as exc:  # the GL backend is missing or broken
-        raise RenderError(
-            f"offscreen rendering failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {exc}. Install Mesa's "
-            "EGL (apt-get install libegl1 libgl1-mesa-dri) or set MUJOCO_GL=osmesa with libosmesa6") from exc
-    try:
-        renderer.update_scene(data, camera=camera)
-        return renderer.render().copy()
-    finally:
-        renderer.close()
+    with RENDER_LOCK:
+        renderer = make_renderer(model, width, height)
+        try:
+            renderer.update_scene(data, camera=camera)
+            return renderer.render().copy()
+        finally:
+            renderer.close()
 
 
 def save_png(image: np.ndarray, path: str | Path) -> Path:

@@ -4,7 +4,8 @@
 - `RecordingRewardChecks`: the reward sandbox; keeps each full report (the validation report) and
   reuses a stored verdict for the same program text instead of dry-running it again.
 - `RunTrainer`: the service's trainer; registers candidates (pending), marks them training when a
-  trainer takes them, and hands the trainer the program's passed report so it is not checked twice.
+  trainer takes them, hands the trainer the program's passed report so it is not checked twice, and
+  renders each trained candidate's rollout video once the engine has stored its outcome.
 - `RunProgress`: the engine's progress events.
 """
 
@@ -77,7 +78,8 @@ class RecordingRewardChecks:
 
 class RunTrainer:
     def __init__(self, backend: TrainerBackend, candidates: CandidateStore,
-                 reward_checks: RewardCheckStore, context: RunContext):
+                 reward_checks: RewardCheckStore, context: RunContext, render_videos: bool = False):
+        self.render_videos = render_videos
         self.backend = backend
         self.candidates = candidates
         self.reward_checks = reward_checks
@@ -97,9 +99,20 @@ class RunTrainer:
         run_id = self.context.run_id
         self.candidates.register(run_id, jobs, self.context.round)
         prepared = [self._with_report(j) for j in jobs]
-        yield from self.backend.train(run_id, prepared,
+        outcomes = self.backend.train(run_id, prepared,
                                       lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
                                                                                                  worker))
+        try:
+            for outcome in outcomes:
+                yield outcome
+                # After the yield: the engine has stored the outcome, so the video never delays or fails it
+                # (training ran in the trainer's process; this is MuJoCo's CPU renderer, in this one).
+                if self.render_videos and outcome.ok and outcome.artifact_dir:
+                    from services.trainer_worker.rollout_video import render_candidate_video
+
+                    render_candidate_video(outcome.artifact_dir)
+        finally:
+            outcomes.close()  # a caller that stops iterating ends the batch (as `yield from` would)
 
 
 class RunProgress:

@@ -61,6 +61,9 @@ class OrchestratorSettings(BaseSettings):
                                                                     "reach a step boundary")
     max_body_bytes: int = Field(default=1_048_576, ge=1_024, le=1_073_741_824,
                                 description="largest request body accepted (bytes); larger ones get 413")
+    render_videos: bool = Field(default=True, description="render each trained candidate's evaluation rollout to "
+                                                          "rollout.mp4 + rollout.webp after training (a failure "
+                                                          "is recorded in video.json, never fails the candidate)")
 
     @field_validator("trainer_factory")
     @classmethod

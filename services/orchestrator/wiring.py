@@ -86,7 +86,8 @@ class RunParts:
                 progress(event, data)
 
         return Engine(PhaseTrackingLLM(self.gateway, self.runs, context),
-                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context),
+                      RunTrainer(self.trainer, self.candidates, self.reward_checks, context,
+                                 render_videos=self.settings.render_videos),
                       RecordingRewardChecks(self.reward_checks, dry_run=self.settings.reward_dry_run),
                       DatabaseStepStore(self.db, self.artifact_root), self.artifact_root,
                       progress=on_progress, should_stop=should_stop)
