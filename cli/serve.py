@@ -10,8 +10,10 @@ from cli.main import UsageError
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("serve", help="run the orchestrator service (API, dashboard, background executor)")
-    p.add_argument("--db", metavar="URL", help="sqlite:///PATH (default DATA_DIR/d2c.sqlite) or "
-                                              "postgresql+psycopg://USER@HOST:PORT/DB [D2C_DATABASE_URL]")
+    p.add_argument("--db", metavar="URL|PATH", help="sqlite:///PATH (default DATA_DIR/d2c.sqlite), a SQLite file "
+                                                   "such as a `d2c run` folder's OUT/d2c.sqlite (its folder is then "
+                                                   "the data folder unless --data-dir says otherwise), or "
+                                                   "postgresql+psycopg://USER@HOST:PORT/DB [D2C_DATABASE_URL]")
     p.add_argument("--host", help="address to bind (default 127.0.0.1) [D2C_HOST]")
     p.add_argument("--port", type=int, help="port (default 8000) [D2C_PORT]")
     p.add_argument("--workers", type=int, help="0: train in this process (default); N: a Ray pool of N trainer "
@@ -35,6 +37,23 @@ _FLAG_SETTING = {"db": "database_url", "host": "host", "port": "port", "workers"
                  "max_active_runs": "max_active_runs", "paused": "executor_paused"}
 
 
+def _database_file(args) -> dict:
+    """`--db PATH` (no URL scheme): the SQLite file of a `d2c run` folder or a service's data folder. Its folder
+    holds the artifacts the database's rows point to, so it is the data folder unless --data-dir is given."""
+    from pathlib import Path
+
+    if not args.db or "://" in args.db:
+        return {}
+    path = Path(args.db).expanduser()
+    if not path.is_file():
+        raise UsageError(f"--db {args.db!r}: no such file (give a `d2c run` folder's OUT/d2c.sqlite, a service's "
+                         "DATA_DIR/d2c.sqlite, or a sqlite:/// or postgresql+psycopg:// URL)")
+    overrides = {"database_url": f"sqlite:///{path.resolve()}"}
+    if args.data_dir is None:
+        overrides["data_dir"] = path.resolve().parent
+    return overrides
+
+
 def serve(args) -> int:
     from pydantic import ValidationError
 
@@ -42,6 +61,7 @@ def serve(args) -> int:
 
     overrides = {setting: getattr(args, flag) for flag, setting in _FLAG_SETTING.items()
                  if getattr(args, flag, None) is not None}
+    overrides.update(_database_file(args))
     try:
         settings = OrchestratorSettings(**overrides)
     except ValidationError as exc:

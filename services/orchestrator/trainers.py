@@ -48,6 +48,9 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
     if deterministic is not None:
         metrics["score_deterministic"] = deterministic.s
     timing = result.timing
+    untrained = untrained_score(artifact_dir)
+    if untrained is not None:
+        metrics["score_untrained"] = untrained
     metrics["train_env_steps"] = float(result.steps.actual)
     metrics["train_steps_per_second"] = float(timing.steps_per_second)
     metrics["train_wall_time_s"] = float(timing.wall_time_s)
@@ -58,6 +61,21 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
     return TrainingOutcome(candidate_id=result.candidate_id, ok=True, s=result.s, s_3d=result.s_3d, metrics=metrics,
                            attempts=attempts, artifact_dir=artifact_dir, worker=worker,
                            program_call=getattr(timing, "call_id", None))
+
+
+def untrained_score(artifact_dir: str | None) -> float | None:
+    """S of the policy before any training: the first point of the candidate's curve.json when it was evaluated
+    at step 0 (both trainers evaluate there), else None."""
+    if not artifact_dir:
+        return None
+    from services.trainer_worker.artifacts import read_curve
+
+    try:
+        curve = read_curve(artifact_dir)
+    except (OSError, ValueError):
+        return None
+    first = curve[0] if curve else None
+    return float(first.s) if first is not None and first.steps == 0 and first.s is not None else None
 
 
 def outcome_from_pool_result(r) -> TrainingOutcome:

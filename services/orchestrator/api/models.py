@@ -50,6 +50,20 @@ class Progress(BaseModel):
     fraction: float = Field(ge=0, le=1, description="candidates done / candidate budget")
 
 
+class VideoOut(BaseModel):
+    """The rendered evaluation episode of a trained candidate (rollout.mp4 + rollout.webp), or why there is none."""
+
+    ok: bool
+    error: str | None = Field(default=None, description="why rendering failed (the candidate itself did not)")
+    video_url: str | None = Field(default=None, description="H.264 mp4")
+    thumbnail_url: str | None = Field(default=None, description="small looping animated WebP")
+    frames: int = 0
+    width: int = 0
+    height: int = 0
+    fps: float = 0.0
+    episode_steps: int = 0
+
+
 class BestCandidate(BaseModel):
     candidate_id: str
     round: int
@@ -57,6 +71,11 @@ class BestCandidate(BaseModel):
     s_3d: float | None
     params: list[float]
     url: str
+    s_std: float | None = Field(default=None, description="standard deviation of S over the evaluation episodes")
+    s_untrained: float | None = Field(default=None, description="S of the same policy before training")
+    near_untrained: bool | None = Field(default=None, description="S - S_untrained <= s_std: within noise of the "
+                                                                  "untrained policy")
+    video: VideoOut | None = Field(default=None, description="None: no video was attempted")
 
 
 class WorkerRoundTraining(BaseModel):
@@ -142,7 +161,13 @@ class CandidateSummary(BaseModel):
     design_index: int
     reward_index: int
     state: CandidateState
-    s: float | None
+    s: float | None = Field(description="S: Σ over the episode's steps of the torso's 2-D distance from the "
+                                        "origin, mean over the stochastic evaluation episodes")
+    s_std: float | None = Field(default=None, description="standard deviation of S over those episodes")
+    s_untrained: float | None = Field(default=None, description="S of the policy before training (the curve's "
+                                                                "first point)")
+    near_untrained: bool | None = Field(default=None, description="S - S_untrained <= s_std: training did not "
+                                                                  "beat the untrained policy beyond noise")
     s_3d: float | None
     params: list[float]
     reward_summary: str
@@ -158,6 +183,8 @@ class Archive(BaseModel):
     run_id: str
     task: str
     parameter_names: list[str]
+    parameter_bounds: list[tuple[float, float]] = Field(default_factory=list,
+                                                        description="[low, high] of each design parameter")
     best_candidate_id: str | None
     candidates: list[CandidateSummary] = Field(description="every candidate, best S first (unscored last)")
 
@@ -260,6 +287,8 @@ class CandidateDetail(CandidateSummary):
     validation: ValidationReport
     curve: list[CurvePointOut]
     artifacts: list[ArtifactInfo]
+    video: VideoOut | None = Field(default=None, description="the rendered evaluation episode; None: not "
+                                                             "attempted (not trained, or videos switched off)")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
@@ -322,3 +351,25 @@ class Health(BaseModel):
     database: Literal["ok", "unreachable"]
     executor: Literal["running", "paused", "stopped"]
     version: str
+
+
+class ParameterImportanceItem(BaseModel):
+    name: str
+    importance: float = Field(ge=0, le=1, description="share of the forest's impurity decrease; all sum to 1")
+
+
+class ParameterImportance(BaseModel):
+    """How much each design parameter explains S across the run's scored candidates."""
+
+    run_id: str
+    method: str = Field(description="the estimator")
+    candidates: int = Field(description="scored candidates it was fitted on")
+    parameters: list[ParameterImportanceItem] = Field(description="largest first; empty when it cannot be "
+                                                                  "estimated (see reason)")
+    reason: str | None = Field(default=None, description="why there is no estimate yet")
+
+
+class RunExport(BaseModel):
+    run: RunDetail
+    columns: list[str] = Field(description="the candidate fields, design parameters and metrics, in CSV order")
+    candidates: list[dict[str, Any]] = Field(description="one object per candidate, keyed by `columns`")

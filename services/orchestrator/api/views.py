@@ -25,6 +25,7 @@ from services.orchestrator.storage.tables import (
     Round,
     Run,
 )
+from shared.scoring import near_untrained
 from shared.tasks import get_task
 
 
@@ -113,7 +114,27 @@ def round_training(candidates: list[Candidate]) -> m.RoundTraining | None:
                            compiles=None if any(x is None for x in compiles) else sum(compiles), workers=workers)
 
 
-def run_detail(db: Database, run_id: str) -> m.RunDetail:
+def video_of(artifact_root: Path | None, c: Candidate) -> m.VideoOut | None:
+    """The candidate's video.json as the API shows it; None when no video was attempted."""
+    from services.trainer_worker.rollout_video import VIDEO_STATUS, read_status
+
+    if artifact_root is None:
+        return None
+    try:
+        folder = resolve_artifact(artifact_root, c.artifact_dir, VIDEO_STATUS).parent
+    except (ArtifactMissing, ArtifactPathError):
+        return None
+    status = read_status(folder)
+    if status is None:
+        return None
+    base = f"{candidate_url(c.id)}/artifacts"
+    return m.VideoOut(ok=status.ok, error=status.error, frames=status.frames, width=status.width,
+                      height=status.height, fps=status.fps, episode_steps=status.episode_steps,
+                      video_url=f"{base}/{status.video}" if status.ok and status.video else None,
+                      thumbnail_url=f"{base}/{status.thumbnail}" if status.ok and status.thumbnail else None)
+
+
+def run_detail(db: Database, run_id: str, artifact_root: Path | None = None) -> m.RunDetail:
     with db.read() as session:
         run = _get_run(session, run_id)
         rounds = list(session.scalars(sa.select(Round).where(Round.run_id == run_id).order_by(Round.round)))
@@ -131,8 +152,11 @@ def run_detail(db: Database, run_id: str) -> m.RunDetail:
                                      training=round_training(candidates_of.get(r.round, []))))
     best_out = None
     if best is not None and best.s is not None:
+        noise = _noise(_finite(best.s), {k: float(v) for k, v in (best.metrics or {}).items()
+                                         if isinstance(v, int | float) and math.isfinite(float(v))})
         best_out = m.BestCandidate(candidate_id=best.id, round=best.round, s=best.s, s_3d=_finite(best.s_3d),
-                                   params=best.params, url=candidate_url(best.id))
+                                   params=best.params, url=candidate_url(best.id), **noise,
+                                   video=video_of(artifact_root, best))
     summary = run_summary(run)
     return m.RunDetail(**summary.model_dump(), spec=run.spec, best=best_out, best_per_round=per_round,
                        llm_usage=m.LLMUsage(calls=totals.calls, cache_hits=totals.cache_hits,
@@ -145,11 +169,18 @@ def run_detail(db: Database, run_id: str) -> m.RunDetail:
                               **{f"round_{r.round}": f"{run_url(run.id)}/rounds/{r.round}" for r in rounds}})
 
 
+def _noise(s: float | None, metrics: dict[str, float]) -> dict:
+    """S's spread and the untrained policy's S (the trainers' `score_std` and `score_untrained`), and the flag."""
+    std, untrained = metrics.get("score_std"), metrics.get("score_untrained")
+    return {"s_std": std, "s_untrained": untrained, "near_untrained": near_untrained(s, std, untrained)}
+
+
 def candidate_summary(c: Candidate) -> m.CandidateSummary:
     metrics = {k: float(v) for k, v in (c.metrics or {}).items()
                if isinstance(v, int | float) and math.isfinite(float(v))}
     return m.CandidateSummary(id=c.id, run_id=c.run_id, round=c.round, design_index=c.design_index,
                               reward_index=c.reward_index, state=c.state, s=_finite(c.s), s_3d=_finite(c.s_3d),
+                              **_noise(_finite(c.s), metrics),
                               params=list(c.params), reward_summary=reward_summary(c.reward_source),
                               reward_is_stock=c.reward_source is None, error=c.error, attempts=c.attempts,
                               metrics=metrics, url=candidate_url(c.id), picture_url=f"{candidate_url(c.id)}/picture")
@@ -165,8 +196,40 @@ def archive(db: Database, run_id: str) -> m.Archive:
     with db.read() as session:
         run = _get_run(session, run_id)
         rows = list(session.scalars(_ordered(sa.select(Candidate).where(Candidate.run_id == run_id))))
-    return m.Archive(run_id=run_id, task=run.task, parameter_names=get_task(run.task).design_space.names,
+    space = get_task(run.task).design_space
+    return m.Archive(run_id=run_id, task=run.task, parameter_names=space.names,
+                     parameter_bounds=[(p.low, p.high) for p in space.parameters],
                      best_candidate_id=run.best_candidate_id, candidates=[candidate_summary(c) for c in rows])
+
+
+def importance(db: Database, run_id: str) -> m.ParameterImportance:
+    from services.orchestrator.analysis.parameter_importance import METHOD, parameter_importance
+
+    data = archive(db, run_id)
+    scored = [c for c in data.candidates if c.s is not None and len(c.params) == len(data.parameter_names)]
+    ranked, reason = parameter_importance(data.parameter_names, [c.params for c in scored], [c.s for c in scored])
+    return m.ParameterImportance(run_id=run_id, method=METHOD, candidates=len(scored), reason=reason,
+                                 parameters=[m.ParameterImportanceItem(name=n, importance=min(1.0, max(0.0, v)))
+                                             for n, v in ranked])
+
+
+EXPORT_FIELDS = ("id", "round", "design_index", "reward_index", "state", "s", "s_std", "s_untrained",
+                 "near_untrained", "s_3d", "attempts", "reward_is_stock", "reward_summary", "error")
+
+
+def export_rows(db: Database, run_id: str) -> tuple[list[str], list[list]]:
+    """The run's candidates as one flat table: the fields above, one column per design parameter, then every
+    metric any candidate has (sorted by name; empty where a candidate lacks it)."""
+    data = archive(db, run_id)
+    metric_names = sorted({k for c in data.candidates for k in c.metrics})
+    header = [*EXPORT_FIELDS, *data.parameter_names, *metric_names]
+    rows = []
+    for c in data.candidates:
+        row = [getattr(c, f) for f in EXPORT_FIELDS]
+        row = [r.value if hasattr(r, "value") else r for r in row]
+        params = list(c.params) + [None] * (len(data.parameter_names) - len(c.params))
+        rows.append([*row, *params[:len(data.parameter_names)], *(c.metrics.get(k) for k in metric_names)])
+    return header, rows
 
 
 def round_transcript(db: Database, run_id: str, k: int) -> m.RoundTranscript:
@@ -287,6 +350,6 @@ def candidate_detail(db: Database, candidate_id: str, artifact_root: Path) -> m.
         reward_code=row.reward_source if row.reward_source is not None else task.stock_reward_source(),
         rationale=row.rationale, critique=row.critique, validation=validation,
         curve=_curve(artifact_root, row.artifact_dir),
-        artifacts=artifacts(db, candidate_id),
+        artifacts=artifacts(db, candidate_id), video=video_of(artifact_root, row),
         created_at=row.created_at, started_at=row.started_at, finished_at=row.finished_at)
 

@@ -27,7 +27,8 @@ router = APIRouter(prefix="/api/candidates", tags=["candidates"], responses={**A
 ArtifactName = Annotated[str, Path(min_length=1, max_length=300, description="a file name in the candidate's "
                                                                              "folder, e.g. result.json")]
 _MEDIA_TYPES = {".json": "application/json", ".xml": "application/xml", ".py": "text/x-python; charset=utf-8",
-                ".msgpack": "application/msgpack", ".npz": "application/octet-stream", ".png": "image/png"}
+                ".msgpack": "application/msgpack", ".npz": "application/octet-stream", ".png": "image/png",
+                ".mp4": "video/mp4", ".webp": "image/webp"}
 
 
 def _candidate(request: Request, candidate_id: str):

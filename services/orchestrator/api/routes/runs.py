@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query, Request, Response
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
 
 from services.orchestrator.api import models as m
 from services.orchestrator.api import views
@@ -70,7 +70,7 @@ def list_runs(request: Request,
 def get_run(run_id: RunId, request: Request) -> Response:
     service = service_of(request)
     etag = make_etag("run", run_id, service.runs.version(run_id))
-    return conditional(request, etag, lambda: views.run_detail(service.db, run_id))
+    return conditional(request, etag, lambda: views.run_detail(service.db, run_id, service.artifact_root))
 
 
 @router.get("/{run_id}/archive", response_model=m.Archive, summary="Every candidate of the run, best S first",
@@ -79,6 +79,44 @@ def get_archive(run_id: RunId, request: Request) -> Response:
     service = service_of(request)
     etag = make_etag("archive", run_id, service.runs.version(run_id))
     return conditional(request, etag, lambda: views.archive(service.db, run_id))
+
+
+@router.get("/{run_id}/importance", response_model=m.ParameterImportance,
+            summary="How much each design parameter explains S (random forest over the scored candidates)",
+            responses={**NOT_FOUND, **NOT_MODIFIED})
+def get_importance(run_id: RunId, request: Request) -> Response:
+    service = service_of(request)
+    etag = make_etag("importance", run_id, service.runs.version(run_id))
+    return conditional(request, etag, lambda: views.importance(service.db, run_id))
+
+
+@router.get("/{run_id}/export.csv", response_class=PlainTextResponse,
+            summary="Every candidate as CSV: S ± std, the untrained S, design parameters, metrics",
+            responses={200: {"content": {"text/csv": {}}}, **NOT_FOUND})
+def export_csv(run_id: RunId, request: Request) -> Response:
+    import csv
+    import io
+
+    header, rows = views.export_rows(service_of(request).db, run_id)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([["" if v is None else v for v in row] for row in rows])
+    return Response(buffer.getvalue(), media_type="text/csv; charset=utf-8",
+                    headers={"Content-Disposition": f'attachment; filename="{run_id}-candidates.csv"'})
+
+
+@router.get("/{run_id}/export.json", response_model=m.RunExport,
+            summary="The run and every candidate as one JSON document (what export.csv holds, with the spec)",
+            responses={**NOT_FOUND})
+def export_json(run_id: RunId, request: Request) -> Response:
+    service = service_of(request)
+    header, rows = views.export_rows(service.db, run_id)
+    body = m.RunExport(run=views.run_detail(service.db, run_id, service.artifact_root),
+                       columns=header, candidates=[dict(zip(header, row, strict=True)) for row in rows])
+    response = JSONResponse(body.model_dump(mode="json"))
+    response.headers["Content-Disposition"] = f'attachment; filename="{run_id}-candidates.json"'
+    return response
 
 
 @router.get("/{run_id}/rounds/{k}", response_model=m.RoundTranscript,
