@@ -99,10 +99,10 @@ class RequestGate:
 
 
 # Sent with every response. The dashboard is vendored (no CDN): its script, style sheet and pictures
-# come from this origin (pictures as blob: URLs of fetched PNGs, the favicon as a data: URL).
+# come from this origin (pictures and rollout videos as blob: URLs of fetched files, the favicon as a data: URL).
 SECURITY_HEADERS = {
     "Content-Security-Policy": "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
-                               "connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; "
+                               "media-src 'self' blob:; connect-src 'self'; font-src 'self'; object-src 'none'; base-uri 'none'; "
                                "form-action 'self'; frame-ancestors 'none'",
     "X-Content-Type-Options": "nosniff",
     "X-Frame-Options": "DENY",
