@@ -52,3 +52,11 @@ def near_untrained(s: float | None, s_std: float | None, s_untrained: float | No
     if not all(np.isfinite(v) for v in values):
         return None
     return bool(s - s_untrained <= max(float(s_std or 0.0), 0.0))
+
+
+# The one sentence every report and summary closes with (docs/evaluation.md, "What S is", says it at length).
+S_DEFINITION = ("S (the paper's score, what ranks candidates) = Σ over the episode's steps of the torso's 2-D distance "
+                "from the origin, ‖(x_t, y_t)‖: a sum over steps (metres × steps), not a distance; shown as the "
+                "mean ± standard deviation over the stochastic evaluation episodes. S_3d uses the 3-D norm (the "
+                "published code's). '≈ untrained': S exceeds the untrained policy's S (the training curve's first "
+                "point) by at most one standard deviation, so training did not help beyond noise.")

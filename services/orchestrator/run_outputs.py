@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import textwrap
 from pathlib import Path
 
 from services.orchestrator.engine.engine import RunOutcome
@@ -37,7 +38,8 @@ def write_best(outcome: RunOutcome, best_dir: Path) -> Path:
     _write(best_dir / "design.xml", task.design_space.to_xml(best.params))
     _write(best_dir / "reward.py", best.reward_source if best.reward_source is not None else task.stock_reward_source())
     if best.artifact_dir and Path(best.artifact_dir).is_dir():
-        for name in ("result.json", "policy.msgpack", "curve.json", "rollout.npz"):
+        for name in ("result.json", "policy.msgpack", "curve.json", "rollout.npz", "rollout.mp4", "rollout.webp",
+                     "video.json"):
             src = Path(best.artifact_dir) / name
             if src.is_file():
                 shutil.copyfile(src, best_dir / name)
@@ -47,12 +49,24 @@ def write_best(outcome: RunOutcome, best_dir: Path) -> Path:
 
 
 def archive_table(outcome: RunOutcome, limit: int = 20) -> str:
+    """The best candidates as a text table (S ± std, the untrained policy's S, the near-untrained flag), then what
+    S is, and a warning when the best is within noise of its untrained policy."""
+    from shared.scoring import S_DEFINITION, near_untrained
+
     rows = sorted(outcome.archive, key=lambda c: (-c.score, c.candidate_id))[:limit]
-    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S':>10} {'S_3d':>10}  state"]
+    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S ± std':>17} {'untrained':>9} {'S_3d':>10}  state"]
     for rank, c in enumerate(rows, start=1):
-        s = f"{c.s:10.1f}" if c.s is not None else f"{'-':>10}"
+        std, untrained = c.metrics.get("score_std"), c.metrics.get("score_untrained")
+        s = "-" if c.s is None else f"{c.s:.1f}" + ("" if std is None else f" ± {std:.1f}")
         s3 = f"{c.s_3d:10.1f}" if c.s_3d is not None else f"{'-':>10}"
-        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {s} {s3}  {c.state.value}")
+        u = f"{untrained:9.1f}" if untrained is not None else f"{'-':>9}"
+        flag = "  ≈ untrained" if near_untrained(c.s, std, untrained) else ""
+        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {s:>17} {u} {s3}  {c.state.value}{flag}")
+    best = outcome.best
+    if best is not None and near_untrained(best.s, best.metrics.get("score_std"), best.metrics.get("score_untrained")):
+        lines.append(f"warning: the best S ({best.s:.1f}) is within one standard deviation of its untrained policy's "
+                     f"({best.metrics['score_untrained']:.1f}): training did not help beyond noise")
+    lines.append(textwrap.fill(S_DEFINITION, width=110))
     return "\n".join(lines)
 
 
@@ -83,10 +97,11 @@ def transcript(outcome: RunOutcome) -> str:
             lines += [f"### Synthesis {s.index}", "", f"- parameters: {params(s.params)}",
                       f"- rationale: {s.description or '-'}", ""]
         if r.candidates:
-            lines += ["### Candidates", "", "| candidate | design | reward | S | S_3d | state |",
+            lines += ["### Candidates", "", "| candidate | design | reward | S ± std | S_3d | state |",
                       "| --- | --- | --- | --- | --- | --- |"]
             for c in sorted(r.candidates, key=lambda c: (-c.score, c.candidate_id)):
-                s = f"{c.s:.1f}" if c.s is not None else "-"
+                std = c.metrics.get("score_std")
+                s = (f"{c.s:.1f}" + ("" if std is None else f" ± {std:.1f}")) if c.s is not None else "-"
                 s3 = f"{c.s_3d:.1f}" if c.s_3d is not None else "-"
                 lines.append(f"| {c.candidate_id} | {c.design_index} | {c.reward_index} | {s} | {s3} | "
                              f"{c.state.value}{' (' + c.error + ')' if c.error else ''} |")

@@ -76,6 +76,28 @@ class Figure:
 
 
 @dataclass
+class Video:
+    """A trained candidate's evaluation episode: an H.264 mp4 and its looping WebP thumbnail (markdown shows the
+    thumbnail, linked to the mp4; HTML embeds the mp4, looping and muted, with the WebP as fallback)."""
+
+    name: str  # file stem: videos/<name>.mp4 and videos/<name>.webp
+    mp4: bytes
+    webp: bytes
+    caption: str
+    width: int
+    height: int
+    kind: str = "video"
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", self.name):
+            raise ValueError(f"video name {self.name!r} must be letters, digits, '-' and '_' (a file stem)")
+        if self.mp4[4:8] != b"ftyp":
+            raise ValueError(f"video {self.name!r} is not an mp4 (no ftyp box)")
+        if not (self.webp[:4] == b"RIFF" and self.webp[8:12] == b"WEBP"):
+            raise ValueError(f"video {self.name!r}: the thumbnail is not a WebP")
+
+
+@dataclass
 class Table:
     columns: list[str]
     rows: list[list[str]]
@@ -98,7 +120,7 @@ class Code:
     kind: str = "code"
 
 
-Block = Text | Note | Heading | Items | Figure | Table | Code
+Block = Text | Note | Heading | Items | Figure | Video | Table | Code
 
 
 @dataclass
@@ -118,15 +140,19 @@ class Report:
     meta: list[tuple[str, str]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     sections: list[Section] = field(default_factory=list)
+    footer: str = ""  # closing text of every page (what the scores mean)
 
     def figures(self) -> list[Figure]:
         return [b for s in self.sections for b in s.blocks if isinstance(b, Figure)]
 
+    def videos(self) -> list[Video]:
+        return [b for s in self.sections for b in s.blocks if isinstance(b, Video)]
+
     def validate(self) -> None:
-        names = [f.name for f in self.figures()]
-        duplicates = sorted({n for n in names if names.count(n) > 1})
-        if duplicates:
-            raise ValueError(f"figure names must be unique in a report; repeated: {', '.join(duplicates)}")
+        for what, names in (("figure", [f.name for f in self.figures()]), ("video", [v.name for v in self.videos()])):
+            duplicates = sorted({n for n in names if names.count(n) > 1})
+            if duplicates:
+                raise ValueError(f"{what} names must be unique in a report; repeated: {', '.join(duplicates)}")
 
 
 # ---- HTML ----------------------------------------------------------------------------------------
@@ -139,6 +165,9 @@ def render_html(report: Report) -> str:
     """One self-contained page: CSS inline, every figure a data: URI, nothing fetched from anywhere."""
     report.validate()
     uris = {f.name: "data:image/png;base64," + base64.b64encode(f.png).decode("ascii") for f in report.figures()}
+    for v in report.videos():
+        uris[f"video:{v.name}"] = "data:video/mp4;base64," + base64.b64encode(v.mp4).decode("ascii")
+        uris[f"thumb:{v.name}"] = "data:image/webp;base64," + base64.b64encode(v.webp).decode("ascii")
     return _environment().get_template("report.html.j2").render(report=report, data_uris=uris)
 
 
@@ -172,6 +201,8 @@ def render_markdown(report: Report, figure_dir: str = "figures") -> str:
         out += [f"## {md_text(section.title)}", ""]
         for block in section.blocks:
             out += _md_block(block, figure_dir) + [""]
+    if report.footer:
+        out += ["---", "", md_text(report.footer), ""]
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -188,6 +219,10 @@ def _md_block(block: Block, figure_dir: str) -> list[str]:
     if isinstance(block, Figure):
         alt = md_text(block.alt or block.caption)
         return [f"![{alt}]({figure_dir}/{block.name}.png)", "", f"*{md_text(block.caption)}*"]
+    if isinstance(block, Video):
+        alt = md_text(block.caption)
+        return [f"[![{alt}](videos/{block.name}.webp)](videos/{block.name}.mp4)", "",
+                f"*{md_text(block.caption)}* (click for the mp4)"]
     if isinstance(block, Table):
         align = ["---:" if n else "---" for n in block.numeric]
         lines = ["| " + " | ".join(md_text(c) for c in block.columns) + " |", "| " + " | ".join(align) + " |"]
@@ -201,7 +236,8 @@ def _md_block(block: Block, figure_dir: str) -> list[str]:
 
 
 def write_report(report: Report, out_dir: str | Path) -> dict[str, Path]:
-    """report.html, report.md and figures/<name>.png in `out_dir`; returns the paths written."""
+    """report.html, report.md, figures/<name>.png and videos/<name>.{mp4,webp} in `out_dir`; returns the paths
+    written."""
     out = Path(out_dir)
     figures = out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -210,6 +246,12 @@ def write_report(report: Report, out_dir: str | Path) -> dict[str, Path]:
         path = figures / f"{figure.name}.png"
         _atomic_write(path, figure.png)
         paths[f"figure:{figure.name}"] = path
+    if report.videos():
+        videos = out / "videos"
+        videos.mkdir(parents=True, exist_ok=True)
+        for v in report.videos():
+            paths[f"video:{v.name}"] = _atomic_write(videos / f"{v.name}.mp4", v.mp4)
+            paths[f"thumbnail:{v.name}"] = _atomic_write(videos / f"{v.name}.webp", v.webp)
     paths["html"] = _atomic_write(out / "report.html", render_html(report).encode())
     paths["markdown"] = _atomic_write(out / "report.md", render_markdown(report).encode())
     return paths

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import io
 import math
+import textwrap
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -215,6 +216,8 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
     all_rounds = sorted({c[0] for c in candidates} | {b[0] for b in best} | set(failed))
     if all_rounds:
         ax.set_xticks(all_rounds)
+        # Half a round either side: with one round, autoscaling would stretch the jitter over the whole axis.
+        ax.set_xlim(all_rounds[0] - 0.5, all_rounds[-1] + 0.5)
     ax.set_xlabel("round")
     ax.set_ylabel("S (summed torso distance from the origin, m)")
     ax.set_title(title or "Best-so-far S over rounds")
@@ -237,7 +240,8 @@ def gallery_figure(images: Sequence[tuple[np.ndarray | None, str]], columns: int
             image, caption = images[i]
             if image is not None:
                 ax.imshow(image)
-            ax.set_title(caption, fontsize=9)
+            # Wrapped to the cell's width (about 34 characters of 9 pt in 3 in): a long id never runs off the cell.
+            ax.set_title("\n".join(textwrap.wrap(caption, width=34)) or caption, fontsize=9)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -26,9 +26,11 @@ from services.orchestrator.reports.document import (
     Section,
     Table,
     Text,
+    Video,
     write_report,
 )
 from services.orchestrator.reports.run_data import RunData, read_json
+from shared.scoring import S_DEFINITION, near_untrained
 from shared.tasks import get_task
 
 Renderer = Callable[[str, Sequence[float]], np.ndarray]
@@ -51,6 +53,53 @@ def fmt(value: float | None, digits: int = 1) -> str:
 
 def pct(value: float | None) -> str:
     return "–" if value is None else f"{100 * value:.1f} %"
+
+
+def s_pm(c: CandidateRecord | None, digits: int = 1) -> str:
+    """S ± its standard deviation over the evaluation episodes (the trainers' `score_std`), as text."""
+    if c is None or c.s is None:
+        return "–"
+    std = c.metrics.get("score_std")
+    return fmt(c.s, digits) if std is None else f"{fmt(c.s, digits)} ± {fmt(std, digits)}"
+
+
+def is_near_untrained(c: CandidateRecord | None) -> bool | None:
+    if c is None:
+        return None
+    return near_untrained(c.s, c.metrics.get("score_std"), c.metrics.get("score_untrained"))
+
+
+def noise_note(c: CandidateRecord | None, what: str) -> Note | None:
+    """A warning when `c`'s S is within noise of its untrained policy's."""
+    if not is_near_untrained(c):
+        return None
+    return Note(f"{what} ({c.candidate_id}) has S = {s_pm(c)}, within one standard deviation of its untrained "
+                f"policy's S = {fmt(c.metrics.get('score_untrained'))}: training did not beat the untrained policy "
+                "beyond noise, so this S says little about the design or the reward.")
+
+
+def _candidate_video(run: RunData, c: CandidateRecord, name: str, caption: str, render: bool) -> Video | str:
+    """The candidate's rollout video (rollout.mp4 + rollout.webp of its artifact folder), rendered into a temporary
+    folder when it is missing and `render` allows; else the reason there is none."""
+    import tempfile
+
+    from services.trainer_worker.rollout_video import THUMBNAIL, VIDEO, read_status, render_candidate_video
+
+    folder = run.artifact_dir(c)
+    if folder is None:
+        return f"no video of {c.candidate_id}: its artifact folder is not on this machine"
+    status = read_status(folder)
+    if status is not None and status.ok and (folder / VIDEO).is_file() and (folder / THUMBNAIL).is_file():
+        return Video(name, (folder / VIDEO).read_bytes(), (folder / THUMBNAIL).read_bytes(), caption,
+                     status.width, status.height)
+    if not render:
+        return f"no video of {c.candidate_id}: {status.error if status else 'not rendered'} (rendering switched off)"
+    with tempfile.TemporaryDirectory(prefix="d2c-report-video-") as tmp:
+        status = render_candidate_video(folder, out_dir=tmp)  # the artifact folder is only read
+        if not status.ok:
+            return f"no video of {c.candidate_id}: {status.error}"
+        return Video(name, (Path(tmp) / VIDEO).read_bytes(), (Path(tmp) / THUMBNAIL).read_bytes(), caption,
+                     status.width, status.height)
 
 
 def _render_all(renderer: Renderer | None, task: str, items: Sequence[tuple[Sequence[float], str]]
@@ -83,8 +132,10 @@ def run_report(run: RunData, *, default_s: float | None = None, default_source: 
                                 f"{spec.budget}; LLM {spec.llm}; seed {spec.seed}; top-k {spec.top_k}"),
               ("Candidate budget", f"{len(outcome.archive)} trained of {outcome.candidate_budget}"),
               ("Run id", run.run_id), ("State", run.state), ("Read from", run.source),
-              ("Best", f"{best.candidate_id}: S = {fmt(best.s)}, S_3d = {fmt(best.s_3d)}" if best else "none yet")],
-        notes=list(run.notes))
+              ("Best", f"{best.candidate_id}: S = {s_pm(best)}, S_3d = {fmt(best.s_3d)}"
+                       + (" — ≈ untrained (within noise of its untrained policy)" if is_near_untrained(best) else "")
+                       if best else "none yet")],
+        notes=list(run.notes), footer=S_DEFINITION)
     if default_s is not None:
         report.meta.append(("Default S", f"{fmt(default_s)} ({default_source or 'given'})"))
     report.sections.append(_progress_section(outcome, default_s, zero_shot_s))
@@ -143,7 +194,13 @@ def _design_sections(run: RunData, renderer: Renderer | None) -> list[Section]:
     if best is None:
         section.blocks.append(Note("no candidate has a score yet"))
         return [section]
-    images, why = _render_all(renderer, spec.task, [(best.params, f"{best.candidate_id[-24:]} · S = {fmt(best.s, 0)}")])
+    note = noise_note(best, "The best candidate")
+    if note is not None:
+        section.blocks.append(note)
+    clip = _candidate_video(run, best, "best_episode", f"The best candidate's deterministic evaluation episode "
+                            f"(round {best.round}, S = {s_pm(best)}).", renderer is not None)
+    section.blocks.append(clip if isinstance(clip, Video) else Note(clip))
+    images, why = _render_all(renderer, spec.task, [(best.params, f"{best.candidate_id} · S = {fmt(best.s, 0)}")])
     if images:
         section.blocks.append(Figure("best_design", fig.gallery_figure(images, columns=1),
                                      f"The best design at its initial pose (round {best.round}, S = {fmt(best.s)}).",
@@ -178,6 +235,13 @@ def _design_sections(run: RunData, renderer: Renderer | None) -> list[Section]:
                                          "rendered at its initial pose.", alt="gallery of round winners"))
         elif why:
             gallery.blocks.append(Note(why))
+        for r, c in winners:
+            if best is not None and c.candidate_id == best.candidate_id:
+                continue  # shown above
+            clip = _candidate_video(run, c, f"round_{r.round}_winner_episode",
+                                    f"Round {r.round}'s winner {c.candidate_id}: S = {s_pm(c)}"
+                                    + (" (≈ untrained)" if is_near_untrained(c) else "") + ".", renderer is not None)
+            gallery.blocks.append(clip if isinstance(clip, Video) else Note(clip))
         sections.append(gallery)
     return sections
 
@@ -208,11 +272,12 @@ def _rounds_section(rounds: Sequence[RoundRecord], best_per_round: dict[int, flo
     for r in rounds:
         winner = next((c for c in r.candidates if c.candidate_id == r.winner_id), None)
         failed = sum(1 for c in r.candidates if c.state is not CandidateState.SUCCEEDED)
-        rows.append([str(r.round), str(len(r.candidates)), str(failed), fmt(winner.s if winner else None),
+        rows.append([str(r.round), str(len(r.candidates)), str(failed),
+                     s_pm(winner) + (" ≈ untrained" if is_near_untrained(winner) else ""),
                      fmt(winner.s_3d if winner else None), fmt(best_per_round.get(r.round)),
                      r.winner_id or "–"])
-    section = Section("Rounds", [Table(["Round", "Candidates", "Failed", "Winner S", "Winner S_3d", "Best so far S",
-                                        "Winner"], rows, numeric=[True] * 6,
+    section = Section("Rounds", [Table(["Round", "Candidates", "Failed", "Winner S ± std", "Winner S_3d",
+                                        "Best so far S", "Winner"], rows, numeric=[True] * 6,
                                        caption="Per round: candidates trained, the round winner and the best S "
                                                "found up to that round.")])
     for r in rounds:
@@ -223,11 +288,17 @@ def _rounds_section(rounds: Sequence[RoundRecord], best_per_round: dict[int, flo
 
 def _candidates_section(archive: Sequence[CandidateRecord]) -> Section:
     ordered = sorted(archive, key=lambda c: (c.round, -c.score, c.candidate_id))
-    rows = [[c.candidate_id, str(c.round), str(c.design_index), str(c.reward_index), fmt(c.s), fmt(c.s_3d),
-             c.state.value, c.error or ""] for c in ordered]
-    return Section("Candidates", [Table(["Candidate", "Round", "Design", "Reward", "S", "S_3d", "State", "Error"],
-                                        rows, numeric=[False, True, True, True, True, True],
-                                        caption="Every candidate of the run, by round and S.")])
+    rows = [[c.candidate_id, str(c.round), str(c.design_index), str(c.reward_index), s_pm(c),
+             fmt(c.metrics.get("score_untrained")), "yes" if is_near_untrained(c) else "",
+             fmt(c.s_3d), c.state.value, c.error or ""] for c in ordered]
+    noisy = sum(1 for c in archive if is_near_untrained(c))
+    caption = ("Every candidate of the run, by round and S. S ± std over the evaluation episodes; 'untrained S' is "
+               "the same policy before training (the curve's first point); '≈ untrained' marks an S within one "
+               f"standard deviation of it ({noisy} of {len(archive)}).")
+    return Section("Candidates", [Table(["Candidate", "Round", "Design", "Reward", "S ± std", "Untrained S",
+                                         "≈ untrained", "S_3d", "State", "Error"],
+                                        rows, numeric=[False, True, True, True, True, True, False, True],
+                                        caption=caption)])
 
 
 def _reliability_section(run: RunData) -> Section:
@@ -406,6 +477,7 @@ def experiment_report(results, *, rounds: RoundsSource | None = None,
     methods = [m.value for m in spec.methods]
     done = sum(1 for s in results.searches if s.state == "succeeded")
     report = Report(
+        footer=S_DEFINITION,
         title=f"Experiment report — {results.experiment_id}",
         subtitle=results.name or spec.name,
         meta=[("Experiment", results.experiment_id), ("Name", spec.name), ("State", f"{results.state} "
