@@ -22,10 +22,27 @@ def check_real_report(out: Path, run_id: str, report_dir: Path, capsys) -> None:
     html = (report_dir / "report.html").read_text()
 
     # Every figure the markdown links exists, and the HTML carries the same figures inline.
-    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    links = [link for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md) if link.startswith("figures/")]
     assert {"figures/best_so_far.png", "figures/best_design.png", "figures/training_curve.png",
             "figures/round_winners.png"} <= set(links)
     assert html.count('src="data:image/png;base64,') == len(links)
+
+    # The best candidate and the other round's winner in motion: mp4 files a player decodes (one frame per
+    # counted step of the stored episode, 320x240), embedded in the HTML, linked from the markdown's thumbnails.
+    from shared.video import read_video
+
+    best = archive["best"]
+    videos = sorted(p.name for p in (report_dir / "videos").iterdir())
+    assert "best_episode.mp4" in videos and "best_episode.webp" in videos
+    assert len([v for v in videos if v.startswith("round_") and v.endswith("_winner_episode.mp4")]) == 1
+    rollout = np.load(out / "best" / "rollout.npz")
+    assert read_video(report_dir / "videos" / "best_episode.mp4")[:3] == (int(rollout["counted"].sum()), 320, 240)
+    assert html.count('<video src="data:video/mp4;base64,') == 2
+    assert "[![The best candidate" in md and "](videos/best_episode.mp4)" in md
+    assert "a sum over steps (metres × steps), not a distance" in md and 'id="score-definition"' in html
+    best_row = next(c for c in archive["candidates"] if c["candidate_id"] == best)
+    std = best_row["metrics"]["score_std"]
+    assert f"S = {best_row['s']:,.1f} ± {std:,.1f}" in md
     assert not re.search(r'(src|href)="(https?:)?//', html)
     assert f"html: {report_dir / 'report.html'}" in printed
 

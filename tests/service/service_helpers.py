@@ -65,8 +65,11 @@ def free_port() -> int:
 class Server:
     """`d2c serve` as a real subprocess on a free port."""
 
-    def __init__(self, tmp: Path, env: dict[str, str]):
+    def __init__(self, tmp: Path, env: dict[str, str], store: list[str] | None = None):
+        """`store`: the `d2c serve` arguments naming the database and data folder (default: a fresh pair in tmp)."""
         self.tmp, self.env = tmp, env
+        self.store = store if store is not None else ["--db", f"sqlite:///{tmp / 'd2c.sqlite'}",
+                                                      "--data-dir", str(tmp / "data")]
         token = env.get("D2C_API_TOKEN")
         self.headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.port = free_port()
@@ -78,8 +81,7 @@ class Server:
         log = open(self.tmp / f"server-{self.starts}.log", "w")
         self.starts += 1
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cli.main", "serve", "--db", f"sqlite:///{self.tmp / 'd2c.sqlite'}",
-             "--data-dir", str(self.tmp / "data"), "--port", str(self.port)],
+            [sys.executable, "-m", "cli.main", "serve", *self.store, "--port", str(self.port)],
             cwd=REPO, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         try:
             wait_for(self._healthy, timeout=90, interval=0.2, what="d2c serve to answer /healthz")

@@ -146,7 +146,8 @@ def test_parameter_importance_says_why_there_is_no_estimate():
 
 def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_only_recorded(make_service,
                                                                                            client_for):
-    service, app = make_service(trainer=NoisyTrainer(rollouts=True))
+    trainer = NoisyTrainer(rollouts=True)
+    service, app = make_service(trainer=trainer)
     client = client_for(app)
     run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=2)).json()["id"]
     run = wait_state(client, run_id)
@@ -162,11 +163,10 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
     assert run["best"]["video"]["ok"] is True
 
     # A candidate whose trainer left no rollout: the video fails, the candidate does not.
-    service2, app2 = make_service(trainer=NoisyTrainer(rollouts=False))
-    client2 = client_for(app2)
-    other = client2.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
-    assert wait_state(client2, other)["state"] == "succeeded"
-    c = client2.get(f"/api/runs/{other}/archive").json()["candidates"][0]
+    trainer.rollouts = False
+    other = client.post("/api/runs", json=run_spec(rounds=1, designs=1, seed=1)).json()["id"]
+    assert wait_state(client, other)["state"] == "succeeded"
+    c = client.get(f"/api/runs/{other}/archive").json()["candidates"][0]
     assert c["state"] == "succeeded"
-    video = client2.get(f"/api/candidates/{c['id']}").json()["video"]
+    video = client.get(f"/api/candidates/{c['id']}").json()["video"]
     assert video["ok"] is False and "no rollout.npz or design.xml" in video["error"] and video["video_url"] is None

@@ -22,3 +22,23 @@ def test_serve_reads_its_settings_from_d2c_variables(monkeypatch, capsys, tmp_pa
     monkeypatch.setenv("D2C_MAX_ACTIVE_RUNS", "0")
     assert main(["serve", "--data-dir", str(tmp_path / "data")]) == 1
     assert "D2C_MAX_ACTIVE_RUNS: Input should be greater than or equal to 1 (got '0')" in capsys.readouterr().err
+
+
+def test_serve_db_given_a_run_folders_file_serves_that_folder(tmp_path, capsys):
+    """`d2c serve --db OUT/d2c.sqlite` (a path, no URL): the database is that file and its folder is the data
+    folder, where the run's artifacts are; --data-dir still wins; a missing file is refused by name."""
+    import argparse
+
+    from cli.serve import _database_file
+
+    out = tmp_path / "demo-out"
+    out.mkdir()
+    (out / "d2c.sqlite").write_bytes(b"")
+    args = argparse.Namespace(db=str(out / "d2c.sqlite"), data_dir=None)
+    assert _database_file(args) == {"database_url": f"sqlite:///{(out / 'd2c.sqlite').resolve()}",
+                                    "data_dir": out.resolve()}
+    args.data_dir = str(tmp_path / "elsewhere")
+    assert _database_file(args) == {"database_url": f"sqlite:///{(out / 'd2c.sqlite').resolve()}"}
+    assert _database_file(argparse.Namespace(db="sqlite:///x.sqlite", data_dir=None)) == {}
+    assert main(["serve", "--db", str(tmp_path / "nope.sqlite")]) == 1
+    assert f"--db '{tmp_path / 'nope.sqlite'}': no such file" in capsys.readouterr().err

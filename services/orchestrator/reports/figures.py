@@ -191,6 +191,21 @@ def broken_scale(tops: Sequence[float], ratio: float = 2.5) -> tuple[tuple[float
 
 
 # ---- run figures ---------------------------------------------------------------------------------
+def round_spread(rounds: Sequence[int], width: float = 0.36) -> np.ndarray:
+    """Horizontal offsets that spread each round's dots symmetrically around the round (so they neither hide
+    each other nor drift off it): the k-th of n dots of a round sits at (k - (n-1)/2) * step, within ±width/2."""
+    offsets = np.zeros(len(rounds))
+    seen: dict[int, list[int]] = {}
+    for i, r in enumerate(rounds):
+        seen.setdefault(r, []).append(i)
+    for members in seen.values():
+        n = len(members)
+        step = min(0.06, width / max(n - 1, 1))
+        for k, i in enumerate(members):
+            offsets[i] = (k - (n - 1) / 2) * step
+    return offsets
+
+
 @_styled
 def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[tuple[int, float]],
                        default: float | None = None, zero_shot: float | None = None, title: str = "",
@@ -199,7 +214,7 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
     fig, ax = _figure("wide")
     if candidates:
         rounds = np.array([c[0] for c in candidates], dtype=float)
-        jitter = (np.arange(len(candidates)) % 7 - 3) * 0.03  # deterministic spread so dots do not hide each other
+        jitter = round_spread([c[0] for c in candidates])  # deterministic, centred on each round
         ax.scatter(rounds + jitter, [c[1] for c in candidates], s=22, alpha=0.55, color=METHOD_COLOURS["d2c"],
                    edgecolors="none", label="candidate")
     if best:
@@ -219,7 +234,7 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
         # Half a round either side: with one round, autoscaling would stretch the jitter over the whole axis.
         ax.set_xlim(all_rounds[0] - 0.5, all_rounds[-1] + 0.5)
     ax.set_xlabel("round")
-    ax.set_ylabel("S (summed torso distance from the origin, m)")
+    ax.set_ylabel("S (Σ over steps of the torso's distance from the origin)")
     ax.set_title(title or "Best-so-far S over rounds")
     ax.legend(loc="best")
     fig.tight_layout()
@@ -255,7 +270,7 @@ def training_curve_figure(curves: Mapping[str, Sequence[tuple[int, float]]], tit
     for label, points in curves.items():
         ax.plot([p[0] for p in points], [p[1] for p in points], marker="o", markersize=3, label=label)
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("S at evaluation (m)")
+    ax.set_ylabel("S at evaluation")
     ax.set_title(title or "Training curve")
     if len(curves) > 1:
         ax.legend(loc="best")
