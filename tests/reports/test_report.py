@@ -121,7 +121,9 @@ def test_without_rendering_the_report_says_why_the_pictures_are_missing(d2c_run)
 
     report = run_report(d2c_run, renderer=broken)
     notes = [b.text for b in _section(report, "Best design").blocks if b.kind == "note"]
-    assert notes == ["designs could not be rendered: no GL here"]
+    # The fake run's candidates have no artifact folder: no video either, and the report says so.
+    assert notes == ["no video of run-d2c-r3-d0-w0: its artifact folder is not on this machine",
+                     "designs could not be rendered: no GL here"]
     assert not [fig for fig in report.figures() if fig.name in ("best_design", "round_winners")]
 
 

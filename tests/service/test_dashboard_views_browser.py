@@ -68,6 +68,16 @@ def test_a_d2c_run_folder_opens_in_the_dashboard_with_videos_history_and_exports
         assert seconds == pytest.approx(frames * float(rollout["dt"]), rel=0.05)
         assert json.loads((folder / "video.json").read_text())["ok"] is True
 
+    # `d2c render-rollout` by run id and candidate id renders the same episode again, elsewhere.
+    from cli.main import main
+
+    again = tmp_path / "again"
+    assert main(["render-rollout", "--run", real_run.run_id, "--candidate", rows[0][0], "--db",
+                 str(store / "d2c.sqlite"), "--out", str(again)]) == 0
+    assert read_video(again / "rollout.mp4")[:3] == read_video(store / "artifacts" / rows[0][1] / "rollout.mp4")[:3]
+    assert main(["render-rollout", "--run", real_run.run_id, "--candidate", "nope", "--db",
+                 str(store / "d2c.sqlite")]) == 1
+
     env = {**os.environ, "D2C_API_TOKEN": TOKEN, "MUJOCO_GL": "egl", "D2C_POLL_INTERVAL_S": "0.3",
            "PYTHONPATH": str(REPO)}
     env.pop("D2C_TRAINER_FACTORY", None)

@@ -16,6 +16,13 @@ from services.orchestrator.engine.ports import TrainingOutcome
 from shared.tasks import get_task
 
 
+@pytest.fixture(scope="session")
+def sklearn_loaded():
+    """scikit-learn's first import (scipy and its extensions) is a shared set-up, not the test's: 6 s of CPU, far
+    more on a loaded machine (tests/tier_limits.py limits session fixtures separately)."""
+    import sklearn.ensemble  # noqa: F401
+
+
 class NoisyTrainer(FormulaTrainer):
     """FormulaTrainer whose candidates carry S's spread and the untrained policy's S, as the real trainers record;
     design 0 of every round is made 'within noise' (S_untrained = S - std/2), the others clearly trained."""
@@ -101,7 +108,8 @@ def test_candidates_carry_s_std_the_untrained_s_and_the_flag_and_export_as_csv_a
     assert client.get("/api/runs/run-nope/export.csv").status_code == 404
 
 
-def test_parameter_importance_is_a_random_forest_over_the_scored_candidates(make_service, client_for):
+def test_parameter_importance_is_a_random_forest_over_the_scored_candidates(sklearn_loaded, make_service,
+                                                                           client_for):
     service, app = make_service(trainer=NoisyTrainer(), render_videos=False)
     client = client_for(app)
     run_id = client.post("/api/runs", json=run_spec(rounds=2, designs=2)).json()["id"]
@@ -127,7 +135,7 @@ def test_parameter_importance_is_a_random_forest_over_the_scored_candidates(make
 
 
 
-def test_parameter_importance_says_why_there_is_no_estimate():
+def test_parameter_importance_says_why_there_is_no_estimate(sklearn_loaded):
     from services.orchestrator.analysis.parameter_importance import parameter_importance
 
     names = ["a", "b"]

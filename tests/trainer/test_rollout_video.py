@@ -10,7 +10,13 @@ import pytest
 from PIL import Image
 
 from services.trainer_worker import artifacts
-from services.trainer_worker.rollout_video import THUMBNAIL, VIDEO, VIDEO_STATUS, read_status, render_candidate_video
+from services.trainer_worker.rollout_video import (
+    THUMBNAIL,
+    VIDEO,
+    VIDEO_STATUS,
+    read_status,
+    render_candidate_video,
+)
 from shared.tasks import get_task
 from shared.video import read_video
 

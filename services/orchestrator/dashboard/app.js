@@ -592,7 +592,8 @@ function importanceChart(imp) {
         svg("title", {}, `${p.name}: ${(100 * p.importance).toFixed(1)} %`)),
       svg("text", { x: L + w + 6, y: y + 14 }, (100 * p.importance).toFixed(1) + " %"));
   });
-  chart.append(svg("text", { x: L, y: H - 6 }, `${imp.method}; ${imp.candidates} scored candidates`));
+  chart.append(svg("text", { x: L, y: H - 6 }, `random forest (scikit-learn), ${imp.candidates} scored candidates`,
+    svg("title", {}, imp.method)));
   return chart;
 }
 function designCard(d, runId, k, names) {
