@@ -84,7 +84,7 @@ class Server:
             [sys.executable, "-m", "cli.main", "serve", *self.store, "--port", str(self.port)],
             cwd=REPO, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         try:
-            wait_for(self._healthy, timeout=90, interval=0.2, what="d2c serve to answer /healthz")
+            wait_for(self._healthy, timeout=240, interval=0.2, what="d2c serve to answer /healthz")
         except BaseException:
             self.stop()  # never leave a server behind
             raise

@@ -131,6 +131,8 @@ class RunSummary(BaseModel):
     finished_at: datetime | None
     progress: Progress
     best_s: float | None
+    best_s_std: float | None = Field(default=None, description="the best candidate's std of S over its evaluation "
+                                                               "episodes (lists only; the detail has `best`)")
     best_candidate_id: str | None
     error: str | None
     url: str

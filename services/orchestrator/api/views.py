@@ -76,6 +76,20 @@ def run_summary(run: Run) -> m.RunSummary:
                         best_candidate_id=run.best_candidate_id, error=run.error, url=run_url(run.id))
 
 
+def run_summaries(db: Database, runs: list[Run]) -> list[m.RunSummary]:
+    """Summaries of a page of runs, each with its best candidate's spread of S (one query for the page)."""
+    best_ids = [r.best_candidate_id for r in runs if r.best_candidate_id]
+    spread: dict[str, float] = {}
+    if best_ids:
+        with db.read() as session:
+            for cid, metrics in session.execute(sa.select(Candidate.id, Candidate.metrics)
+                                                .where(Candidate.id.in_(best_ids))):
+                value = (metrics or {}).get("score_std")
+                if isinstance(value, int | float) and math.isfinite(float(value)):
+                    spread[cid] = float(value)
+    return [run_summary(r).model_copy(update={"best_s_std": spread.get(r.best_candidate_id or "")}) for r in runs]
+
+
 def _get_run(session: Session, run_id: str) -> Run:
     run = session.get(Run, run_id)
     if run is None:

@@ -304,14 +304,14 @@ async function runsPage(force) {
     h("td", {}, progressBar(r.progress.fraction),
       h("span", { class: "small muted" }, `${r.progress.candidates_done}/${r.progress.candidate_budget}` +
         (r.progress.phase ? ` · r${r.progress.round} ${r.progress.phase}` : ""))),
-    h("td", { class: "num" }, fmt(r.best_s)), h("td", { class: "small" }, when(r.created_at))));
+    h("td", { class: "num best-s" }, sPm(r.best_s, r.best_s_std)), h("td", { class: "small" }, when(r.created_at))));
   show(
     h("div", { class: "panel" }, h("h2", {}, "New run"), newRunForm(schema)),
     h("div", { class: "panel" }, h("span", { class: "actions" }, compareButton), h("h2", {}, `Runs (${page.total})`),
       page.items.length === 0 ? h("p", { class: "muted" }, "No runs yet.") :
         h("table", { id: "runs-table" }, h("thead", {}, h("tr", {},
-          ["", "run", "state", "task", "method", "rounds × designs × rewards", "budget", "LLM", "progress", "best S",
-            "created"].map((t) => h("th", { class: t === "best S" ? "num" : "" }, t)))),
+          ["", "run", "state", "task", "method", "rounds × designs × rewards", "budget", "LLM", "progress", "best S ± std",
+            "created"].map((t) => h("th", { class: t === "best S ± std" ? "num" : "" }, t)))),
         h("tbody", {}, rows))));
   return true;
 }

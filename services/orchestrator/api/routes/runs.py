@@ -61,7 +61,8 @@ def list_runs(request: Request,
               offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0) -> Response:
     page = service_of(request).runs.list(states=state or [], task=task, method=method.value if method else None,
                                          limit=limit, offset=offset)
-    body = m.RunPage(items=[views.run_summary(r) for r in page.runs], total=page.total, limit=limit, offset=offset)
+    body = m.RunPage(items=views.run_summaries(service_of(request).db, list(page.runs)), total=page.total,
+                     limit=limit, offset=offset)
     return conditional_by_body(request, body)
 
 
