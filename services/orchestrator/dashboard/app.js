@@ -235,7 +235,10 @@ async function tick(force) {
     if (err instanceof TypeError) setConnection(false, "service unreachable, retrying…");
     else showError(err);
   }
-  if (state.route === page) pollTimer = setTimeout(() => tick(false), POLL_MS);
+  if (state.route === page) { // one pending poll, however many redraws (sorting, filtering) ran meanwhile
+    clearTimeout(pollTimer);
+    pollTimer = setTimeout(() => tick(false), POLL_MS);
+  }
 }
 
 // ---- #/ : runs ---------------------------------------------------------------------------------
