@@ -164,7 +164,8 @@ def test_runs_compare_side_by_side_and_the_importance_and_filters_follow_the_arc
             wait_for(lambda run_id=run_id: server.get(f"/api/runs/{run_id}")["state"] == "succeeded", timeout=300,
                      interval=0.5, what=f"run {run_id} to succeed")
         archive = server.get(f"/api/runs/{ids[0]}/archive")
-        importance = server.get(f"/api/runs/{ids[0]}/importance")
+        importance = httpx.get(f"{server.url}/api/runs/{ids[0]}/importance", headers=server.headers,
+                               timeout=180).json()  # the first estimate loads scikit-learn
         assert importance["reason"] is None and len(importance["parameters"]) == len(archive["parameter_names"])
         with sync_playwright() as pw:
             context, page = _browser(pw, tmp_path, problems)

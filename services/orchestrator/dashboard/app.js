@@ -583,7 +583,7 @@ function parallelChart(archive) {
 }
 function importanceChart(imp) {
   if (!imp || !imp.parameters.length) {
-    return h("p", { class: "muted", id: "importance-chart" }, imp ? imp.reason : "…");
+    return h("p", { class: "muted", id: "importance-chart" }, imp ? imp.reason : "estimating…");
   }
   const W = 560, rowH = 22, L = 150, R = 60, H = rowH * imp.parameters.length + 30;
   const chart = svg("svg", { class: "chart importance", viewBox: `0 0 ${W} ${H}`, id: "importance-chart", role: "img",
@@ -630,7 +630,18 @@ function transcriptView(t, runId) {
 }
 async function runPage(runId, force) {
   const base = "/api/runs/" + encodeURIComponent(runId);
-  const [run, arch, imp] = await Promise.all([get(base), get(base + "/archive"), get(base + "/importance")]);
+  const [run, arch] = await Promise.all([get(base), get(base + "/archive")]);
+  // The importance estimate may take the server a while (its first one loads scikit-learn): it never holds up
+  // the page; the last one known is shown and the page redraws when a new one arrives.
+  const impPath = base + "/importance";
+  const imp = { data: cache.has(impPath) ? cache.get(impPath).data : null, changed: false };
+  if (!state.importancePending) {
+    state.importancePending = true;
+    get(impPath).then((res) => {
+      state.importancePending = false;
+      if (res.changed && state.route && state.route.name === "run" && state.route.id === runId) tick(true);
+    }).catch(() => { state.importancePending = false; });
+  }
   const r = run.data;
   const rounds = r.best_per_round.map((b) => b.round);
   // Follow the newest round until the user picks one.
