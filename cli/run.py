@@ -25,6 +25,12 @@ def register(subparsers) -> None:
     p.add_argument("--budget", default="paper", help="smoke or paper")
     p.add_argument("--llm", default="offline", help="litellm model string, or offline")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--select", default="s", choices=["s", "robust", "pareto"],
+                   help="the round's winner: s (argmax S, the paper's; default), robust (argmax S_p10 under domain "
+                        "randomisation) or pareto (non-dominated over S, robustness, efficiency; docs/evaluation.md)")
+    p.add_argument("--robustness", default="default",
+                   help="perturbation profile of the robustness evaluation: default (the task's), off, dr-default, "
+                        "dr-mild (shared/robustness.py)")
     p.add_argument("--out", required=True, help="output folder (artifacts, LLM cache, the default database)")
     p.add_argument("--db", help="the run database: a SQLite path, sqlite:///PATH or postgresql+psycopg://USER@HOST/DB "
                                 "(default OUT/d2c.sqlite)")
@@ -51,10 +57,12 @@ def spec_from_args(args):
 
     try:
         return RunSpec(task=args.task, method=args.method, rounds=args.rounds, designs=args.designs,
-                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed)
+                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed,
+                       select=args.select, robustness=args.robustness)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise UsageError(f"--{first['loc'][0]}: {first['msg']}") from None
+        where = f"--{first['loc'][0]}" if first["loc"] else "the run"
+        raise UsageError(f"{where}: {first['msg']}") from None
 
 
 def run(args) -> int:

@@ -47,6 +47,7 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
     deterministic = result.evaluation.get("deterministic")
     if deterministic is not None:
         metrics["score_deterministic"] = deterministic.s
+    metrics.update(robustness_metrics(result))
     timing = result.timing
     metrics["train_env_steps"] = float(result.steps.actual)
     metrics["train_steps_per_second"] = float(timing.steps_per_second)
@@ -58,6 +59,19 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
     return TrainingOutcome(candidate_id=result.candidate_id, ok=True, s=result.s, s_3d=result.s_3d, metrics=metrics,
                            attempts=attempts, artifact_dir=artifact_dir, worker=worker,
                            program_call=getattr(timing, "call_id", None))
+
+
+def robustness_metrics(result: CandidateResult) -> dict[str, float]:
+    """The robustness evaluation as engine metrics: `robust_s_mean`, `robust_s_p10`, `robustness` (S_p10 / S;
+    absent when S <= 0) and `robust_s_<i>`, S under perturbed model i (none without the evaluation)."""
+    r = getattr(result, "robustness", None)
+    if r is None:
+        return {}
+    metrics = {"robust_s_mean": r.s_mean, "robust_s_p10": r.s_p10, "robust_models": float(r.models)}
+    if r.robustness is not None:
+        metrics["robustness"] = r.robustness
+    metrics.update({f"robust_s_{i}": s for i, s in enumerate(r.s_perturbed)})
+    return metrics
 
 
 def outcome_from_pool_result(r) -> TrainingOutcome:

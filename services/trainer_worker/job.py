@@ -11,6 +11,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from services.trainer_worker.hyperparams import Budget, Hyperparams, resolve
 from shared.rewards.report import CheckReport
+from shared.robustness import OFF as OFF_PROFILE
+from shared.robustness import PROFILES, ProfileError, profile_for
 
 # Candidate ids name artifact folders and log lines: keep them to portable file-name characters.
 CANDIDATE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
@@ -40,6 +42,10 @@ class TrainingJob(BaseModel):
     artifact_dir: str
     # Per-candidate wall-clock limit for the pool (seconds); None: the pool's own limit.
     timeout_s: Annotated[float, Field(gt=0)] | None = None
+    # The perturbation profile of the robustness evaluation (shared/robustness.py): "default" (the task's),
+    # "off", or a profile name. Off unless asked for, so a bare job trains as before; every run's jobs carry
+    # the run's profile (RunSpec.robustness, "default" unless the run says otherwise).
+    robustness: str = OFF_PROFILE
 
     @field_validator("params")
     @classmethod
@@ -56,6 +62,19 @@ class TrainingJob(BaseModel):
             raise ValueError("give the design as exactly one of `params` (the task's parameter vector) or `xml` "
                              f"(an MJCF document); got {'both' if self.params is not None else 'neither'}")
         return self
+
+    @model_validator(mode="after")
+    def _known_profile(self):
+        try:
+            if self.task in PROFILES:  # an unknown task is the trainer's rejection to name (CandidateRejected)
+                profile_for(self.task, self.robustness)
+        except ProfileError as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+    def robustness_profile(self):
+        """The resolved PerturbationProfile (None: off)."""
+        return profile_for(self.task, self.robustness)
 
     @model_validator(mode="after")
     def _report_matches(self):
@@ -82,4 +101,8 @@ class TrainingJob(BaseModel):
             "hyperparams": self.hyperparams().model_dump(),
             "seed": self.seed,
         }
+        profile = self.robustness_profile()
+        # Absent when off, so a job without the evaluation keeps its earlier fingerprint.
+        if profile is not None:
+            payload["robustness"] = profile.key
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()

@@ -105,6 +105,26 @@ class PolicyInfo(BaseModel):
     network: dict[str, list[int]]
 
 
+class RobustnessSummary(BaseModel):
+    """The candidate's policy on M perturbed models (shared/robustness.py, docs/evaluation.md "Robustness")."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    profile: str = Field(description="the perturbation profile as name@version")
+    models: int
+    episodes: int = Field(description="evaluation episodes per perturbed model (the protocol's N)")
+    s_nominal: float = Field(description="the headline S (stochastic policy, the unperturbed model)")
+    s_perturbed: list[float] = Field(description="S under each perturbed model, in the profile's order")
+    fall_rate_perturbed: list[float]
+    s_mean: float
+    s_p10: float = Field(description="10th percentile of s_perturbed (linear interpolation)")
+    robustness: float | None = Field(description="s_p10 / s_nominal; null when s_nominal <= 0")
+    perturbations: list[dict[str, float]] = Field(description="each model's friction factor, mean mass and gear "
+                                                              "factors and observation noise")
+    eval_time_s: float = Field(description="seconds the robustness evaluation took (compilation included)")
+    compile_s: float = Field(0.0, description="of which lowering and compiling its program (0: cached)")
+
+
 class CandidateResult(BaseModel):
     """result.json: written last, so its presence marks the candidate complete."""
 
@@ -132,6 +152,8 @@ class CandidateResult(BaseModel):
     s_3d_std: float
     evaluation: dict[Literal["stochastic", "deterministic"], EvaluationSummary]
     timing: TimingInfo
+    # Null when the robustness evaluation was off (the job's profile "off") or the result predates it.
+    robustness: RobustnessSummary | None = None
     policy: PolicyInfo
     artifacts: dict[str, str]
     versions: dict[str, str]

@@ -7,7 +7,8 @@ depends on where it runs. Order of work (docs/training.md):
 2. return the existing result if the artifact directory already holds this very job's result;
 3. write job.json, design.xml and reward.py; train (progress events along the way); record the
    training curve;
-4. evaluate stochastic and deterministic policies (docs/evaluation.md);
+4. evaluate stochastic and deterministic policies, then the stochastic one on the job's perturbed
+   models (robustness.py; docs/evaluation.md);
 5. write policy.msgpack, curve.json, rollout.npz, then result.json last.
 """
 
@@ -218,10 +219,11 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
                      "deterministic": evaluation.summarize(deterministic)}
         eval_time = time.perf_counter() - eval_start
 
-    recorder.emit("writing", recorder.actual_steps)
     policy_info = PolicyInfo(file=artifacts.POLICY, algorithm=hp.algorithm, observation_size=task.obs_size,
                              action_size=env.action_size, normalize_observations=hp.normalize_observations,
                              network=policy_io.network_config(hp.algorithm))
+    robust = robustness_of(job, xml, hp, policy_info, inference, summaries["stochastic"].s)
+    recorder.emit("writing", recorder.actual_steps)
     artifacts.atomic_write_bytes(directory / artifacts.POLICY, policy_io.policy_bytes(params))
     artifacts.atomic_write_json(directory / artifacts.CURVE, [p.model_dump() for p in recorder.curve])
     artifacts.atomic_write_bytes(directory / artifacts.ROLLOUT, rollout_npz(task.name, env, hp, deterministic))
@@ -239,7 +241,7 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
                           steps_per_second=recorder.actual_steps / train_time if train_time > 0 else 0.0,
                           brax_steps_per_second=recorder.brax_sps, compiles=compiled.compiles(),
                           cache_loads=compiled.cache_loads(), call_id=uuid.uuid4().hex),
-        policy=policy_info,
+        robustness=robust, policy=policy_info,
         artifacts={"result": artifacts.RESULT, "job": artifacts.JOB, "policy": artifacts.POLICY,
                    "curve": artifacts.CURVE, "rollout": artifacts.ROLLOUT, "design": artifacts.DESIGN,
                    "reward": artifacts.REWARD},
@@ -247,6 +249,16 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
     artifacts.atomic_write_text(directory / artifacts.RESULT, result.model_dump_json(indent=1))
     recorder.emit("done", recorder.actual_steps)
     return result
+
+
+def robustness_of(job: TrainingJob, xml: str, hp, policy_info: PolicyInfo, inference, s_nominal: float):
+    """The job's robustness evaluation (services/trainer_worker/robustness.py); None when its profile is off."""
+    profile = job.robustness_profile()
+    if profile is None:
+        return None
+    from services.trainer_worker.robustness import evaluate_robustness
+
+    return evaluate_robustness(job.task, xml, hp, policy_info, inference, job.seed, s_nominal, profile)
 
 
 def rollout_npz(task_name: str, env: CoDesignEnv, hp, batch: evaluation.EpisodeBatch) -> bytes:

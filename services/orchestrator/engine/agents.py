@@ -156,7 +156,11 @@ class RequestFactory:
     def judge(self, round_index: int, persona: str, params: list[float], training_metrics: dict,
               evaluation_metrics: dict, archive_designs: list[list[float]], reference: dict | None) -> LLMRequest:
         spec = judge_personas()[persona]
-        system = render("judge_system", persona_system=spec["system"], evaluation_focus=spec["focus"])
+        evaluation_metrics = judge_evaluation(persona, evaluation_metrics)
+        focus = spec["focus"]
+        if "robustness_focus" in spec and "robust_s_p10" in evaluation_metrics:
+            focus += ", " + spec["robustness_focus"]  # prompt revision v1.1 (prompts/HISTORY.md)
+        system = render("judge_system", persona_system=spec["system"], evaluation_focus=focus)
         design: dict = {"parameters": dict(zip(self.task.design_space.names, params, strict=True))}
         if persona == "novelty":  # the novelty judge must see what the archive already holds
             design["archive_designs"] = archive_designs
@@ -172,3 +176,17 @@ class RequestFactory:
         index = list(judge_personas()).index(persona)
         return self._request("judge", "judge", round_index, index, 0, system, user, OutputSpec.for_json(JudgeAnswer),
                              context)
+
+
+# The robustness figures a judge may see (services/orchestrator/trainers.robustness_metrics): the stability
+# judge sees the summary ones; the other judges, as in the paper, see none.
+ROBUSTNESS_SUMMARY = ("robust_s_mean", "robust_s_p10", "robustness")
+ROBUSTNESS_JUDGE = "stability"
+
+
+def judge_evaluation(persona: str, evaluation_metrics: dict) -> dict:
+    """The evaluation metrics judge `persona` is shown (prompt revision v1.1, prompts/HISTORY.md)."""
+    shown = {k: v for k, v in evaluation_metrics.items() if not k.startswith("robust")}
+    if persona == ROBUSTNESS_JUDGE:
+        shown.update({k: evaluation_metrics[k] for k in ROBUSTNESS_SUMMARY if k in evaluation_metrics})
+    return shown

@@ -15,6 +15,8 @@ from functools import cache
 from importlib import resources
 
 PROMPT_VERSION = "v1"
+# Revisions within a version keep the paper's prompts word for word where they apply (prompts/HISTORY.md).
+PROMPT_REVISION = "v1.1"
 _HEADER = re.compile(r"^# variables:(.*)$")
 
 

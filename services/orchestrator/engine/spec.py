@@ -5,8 +5,10 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from services.orchestrator.engine.selection import Selection
+from shared.robustness import ProfileError, profile_for
 from shared.tasks import TASK_NAMES
 
 
@@ -46,6 +48,10 @@ class RunSpec(BaseModel):
     top_k: Annotated[int, Field(ge=1, le=50, description="archive entries in the digest")] = 5
     design_repairs: Annotated[int, Field(ge=0, le=5)] = 2
     reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+    select: Selection = Field(Selection.S, description="the round's winner: s (argmax S, the paper's), robust "
+                                                       "(argmax S_p10) or pareto (over S, robustness, efficiency)")
+    robustness: str = Field("default", description="the perturbation profile of the robustness evaluation "
+                                                   "(shared/robustness.py): default, off or a profile name")
 
     @field_validator("task")
     @classmethod
@@ -60,6 +66,18 @@ class RunSpec(BaseModel):
         if value not in ("smoke", "paper"):
             raise ValueError(f"unknown budget {value!r}; choose smoke or paper")
         return value
+
+    @model_validator(mode="after")
+    def _robustness_profile(self):
+        if self.task in TASK_NAMES:
+            try:
+                profile = profile_for(self.task, self.robustness)
+            except ProfileError as exc:
+                raise ValueError(str(exc)) from None
+            if profile is None and self.select is not Selection.S:
+                raise ValueError(f"select = {self.select.value} needs the robustness evaluation, but robustness = "
+                                 "'off'; choose a profile or select = s")
+        return self
 
     @property
     def candidates_per_round(self) -> int:

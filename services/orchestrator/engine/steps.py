@@ -20,6 +20,7 @@ from services.llm_gateway import LLMRequest, LLMResult
 from services.orchestrator.engine import step_keys
 from services.orchestrator.engine.agents import RequestFactory
 from services.orchestrator.engine.archive import Archive
+from services.orchestrator.engine.selection import Selection
 from services.orchestrator.engine.ports import LLMPort, StepStore, TrainerPort, TrainingOutcome
 from services.orchestrator.engine.prompt_templates import judge_personas
 from services.orchestrator.engine.records import (
@@ -96,6 +97,9 @@ class RunState:
     rounds: list[RoundRecord] = field(default_factory=list)
     stats: ReliabilityStats = field(default_factory=ReliabilityStats)
     judges: list[tuple[str, str | None]] = field(default_factory=list)
+
+    def __post_init__(self):
+        self.archive.selection = Selection(self.spec.select)  # the run's winner rule (engine/selection.py)
 
 
 class RoundSteps:
@@ -285,6 +289,7 @@ class RoundSteps:
         return TrainingJob(candidate_id=c.candidate_id, task=self.spec.task, params=c.params,
                            reward_source=c.reward_source, budget=Budget(profile=self.spec.budget),
                            seed=candidate_seed(self.spec.seed, c.round, c.design_index, c.reward_index),
+                           robustness=self.spec.robustness,
                            artifact_dir=str(self.artifact_root / safe_name(self.state.run_id) / c.candidate_id))
 
     def train(self, k: int, candidates: Sequence[CandidateRecord]) -> list[CandidateRecord]:

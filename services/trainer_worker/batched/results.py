@@ -115,6 +115,9 @@ def write_result(p: PreparedJob, out, *, curve_steps: list[int], reward_keys: tu
     policy_info = PolicyInfo(file=artifacts.POLICY, algorithm=hp.algorithm, observation_size=task.obs_size,
                              action_size=task.action_size, normalize_observations=hp.normalize_observations,
                              network=policy_io.network_config(hp.algorithm))
+    # The perturbed-model evaluation (robustness.py), after the program, before result.json.
+    robust = training.robustness_of(job, p.xml, hp, policy_info, (out.normalizer, out.policy),
+                                    summaries["stochastic"].s)
     artifacts.atomic_write_bytes(directory / artifacts.POLICY, policy_io.policy_bytes((out.normalizer, out.policy)))
     artifacts.atomic_write_json(directory / artifacts.CURVE, [c.model_dump() for c in curve])
     artifacts.atomic_write_bytes(directory / artifacts.ROLLOUT,
@@ -137,7 +140,7 @@ def write_result(p: PreparedJob, out, *, curve_steps: list[int], reward_keys: tu
                           batch_steps_per_second=timing.steps_per_second if timing.env_steps else None,
                           compiles=timing.compiles, cache_loads=timing.cache_loads,
                           call_id=timing.call_id or None),
-        policy=policy_info,
+        robustness=robust, policy=policy_info,
         artifacts={"result": artifacts.RESULT, "job": artifacts.JOB, "policy": artifacts.POLICY,
                    "curve": artifacts.CURVE, "rollout": artifacts.ROLLOUT, "design": artifacts.DESIGN,
                    "reward": artifacts.REWARD},
