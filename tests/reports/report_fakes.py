@@ -34,9 +34,22 @@ class FormulaTrainer:
                 continue
             bonus = int(hashlib.sha256((job.reward_source or "").encode()).hexdigest()[:4], 16) % 100
             s = 1000.0 * sum(job.params) + bonus
-            yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s, s_3d=1.1 * s,
-                                  metrics={"score": s, "uprightness": 0.9, "fall_rate": 0.1, "energy_per_metre": 2.0,
-                                           "forward_velocity": s / 1000})
+            metrics = {"score": s, "uprightness": 0.9, "fall_rate": 0.1, "energy_per_metre": 2.0,
+                       "forward_velocity": s / 1000}
+            if job.robustness_profile() is not None:  # the run's robustness evaluation, by formula too
+                metrics.update(robust_metrics(s, job.params, 2.0 + bonus / 50))
+            yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s, s_3d=1.1 * s, metrics=metrics)
+
+
+def robust_metrics(s: float, params, per_metre: float, models: int = 4) -> dict[str, float]:
+    """The figures services/orchestrator/trainers.robustness_metrics records: a body keeps a share of its S
+    under perturbation that falls with its first parameter; its efficiency varies with the reward."""
+    keep = 1.0 / (1.0 + abs(params[0]))
+    perturbed = [s * keep * (0.8 + 0.1 * i) for i in range(models)]
+    p10 = float(np.percentile(perturbed, 10))
+    return {"robust_s_mean": float(np.mean(perturbed)), "robust_s_p10": p10, "robustness": p10 / s,
+            "robust_models": float(models), "energy_per_metre": per_metre,
+            **{f"robust_s_{i}": v for i, v in enumerate(perturbed)}}
 
 
 def tiny_image(task: str, params) -> np.ndarray:

@@ -51,7 +51,7 @@ def test_run_report_sections_and_the_data_behind_its_figures_and_tables(d2c_run)
     outcome = d2c_run.outcome
     titles = [s.title for s in report.sections]
     assert titles == ["Best-so-far S over rounds", "Best design", "Round winners", "Best reward program", "Rounds",
-                      "Candidates", "Reliability", "LLM budget", "LLM answers per role", "Degenerate candidates",
+                      "Candidates", "Robustness and the Pareto front", "Reliability", "LLM budget", "LLM answers per role", "Degenerate candidates",
                       "Judges' critiques",
                       "Critique–action co-occurrence"]
     # The figure's dots are every candidate; its line is the archive's best-so-far, which the helper reproduces.
@@ -90,7 +90,8 @@ def test_run_report_sections_and_the_data_behind_its_figures_and_tables(d2c_run)
 def test_run_report_writes_a_self_contained_page_and_markdown_with_existing_links(d2c_run, tmp_path):
     paths = build_run_report(d2c_run, tmp_path / "r", renderer=tiny_image)
     html = paths["html"].read_text()
-    assert html.count('src="data:image/png;base64,') == len([k for k in paths if k.startswith("figure:")]) == 4
+    # best-so-far, best design, round winners, co-occurrence, and the robustness section's two
+    assert html.count('src="data:image/png;base64,') == len([k for k in paths if k.startswith("figure:")]) == 6
     assert not re.search(r'(src|href)="(https?:)?//', html)
     _links_exist(tmp_path / "r")
 
@@ -226,3 +227,34 @@ def test_d2c_report_on_a_stored_experiment(stored_experiment, tmp_path, capsys):
     assert "| **Searches finished** | 4 of 4 |" in md
     assert main(["report", "--experiment", "exp-nope", "--db", stored_experiment.url, "-o", str(tmp_path)]) == 1
     assert "no experiment with id 'exp-nope'; stored experiments: exp-report" in capsys.readouterr().err
+
+
+def test_the_run_report_shows_robustness_the_pareto_front_and_perturbation_bars(d2c_run, tmp_path):
+    from services.orchestrator.engine import selection
+
+    report = run_report(d2c_run, renderer=tiny_image)
+    section = _section(report, "Robustness and the Pareto front")
+    figures = {b.name: b for b in _blocks(section, Figure)}
+    assert set(figures) == {"pareto_front", "perturbation_bars"}
+    assert write_png_check_bytes(figures["pareto_front"].png) == f.size_px("panel_row")
+    (table,) = _blocks(section, Table)
+    scored = [c for c in d2c_run.outcome.archive if c.s is not None]
+    front = {c.candidate_id for c in selection.pareto_front(scored)}
+    assert front and len(table.rows) == len(scored)
+    for row in table.rows:
+        c = next(c for c in scored if c.candidate_id == row[0])
+        assert row[4] == f"{c.metrics['robust_s_p10']:,.1f}" and row[5] == f"{c.metrics['robustness']:,.2f}"
+        assert (row[7] == "yes") == (c.candidate_id in front)
+    out = build_run_report(d2c_run, tmp_path / "report", renderer=tiny_image)
+    md = out["markdown"].read_text()
+    assert "figures/pareto_front.png" in md and "figures/perturbation_bars.png" in md
+    _links_exist(tmp_path / "report")
+
+
+def write_png_check_bytes(png: bytes) -> tuple[int, int]:
+    import io
+
+    from PIL import Image
+
+    with Image.open(io.BytesIO(png)) as image:
+        return image.size

@@ -135,6 +135,16 @@ class RunPage(BaseModel):
     offset: int
 
 
+class RobustnessOut(BaseModel):
+    """The candidate's robustness evaluation (docs/evaluation.md "Robustness"), from its metrics."""
+
+    s_mean: float = Field(description="mean S over the perturbed models")
+    s_p10: float = Field(description="10th percentile of S over the perturbed models")
+    robustness: float | None = Field(description="s_p10 / S; null when S <= 0")
+    s_perturbed: list[float] = Field(description="S under each perturbed model, in the profile's order")
+    efficiency: float = Field(description="net displacement per unit control energy (0 when it did not move)")
+
+
 class CandidateSummary(BaseModel):
     id: str
     run_id: str
@@ -152,6 +162,8 @@ class CandidateSummary(BaseModel):
     metrics: dict[str, float]
     url: str
     picture_url: str
+    robustness: RobustnessOut | None = Field(None, description="null when the candidate has no robustness "
+                                                               "evaluation (its run's profile was off)")
 
 
 class Archive(BaseModel):
@@ -160,6 +172,9 @@ class Archive(BaseModel):
     parameter_names: list[str]
     best_candidate_id: str | None
     candidates: list[CandidateSummary] = Field(description="every candidate, best S first (unscored last)")
+    select: str = Field("s", description="the run's winner rule: s, robust or pareto")
+    pareto_front: list[str] = Field(default_factory=list, description="ids of the run's candidates no other "
+                                    "dominates over (S, robustness, efficiency), by id (engine/selection.py)")
 
 
 class DesignEntry(BaseModel):

@@ -11,10 +11,14 @@ from sqlalchemy.orm import Session
 
 from services.orchestrator.api import models as m
 from services.orchestrator.api.artifact_paths import ArtifactMissing, ArtifactPathError, resolve_artifact
+from services.orchestrator.engine import selection
+from services.orchestrator.engine.records import CandidateRecord
+from services.orchestrator.engine.records import CandidateState as CandidateRecordState
 from services.orchestrator.storage.database import Database
 from services.orchestrator.storage.ledger import llm_totals
 from services.orchestrator.storage.reward_checks import RewardCheckStore
 from services.orchestrator.storage.runs import RunNotFound
+from services.orchestrator.storage.states import CandidateState
 from services.orchestrator.storage.tables import (
     Artifact,
     Candidate,
@@ -152,7 +156,20 @@ def candidate_summary(c: Candidate) -> m.CandidateSummary:
                               reward_index=c.reward_index, state=c.state, s=_finite(c.s), s_3d=_finite(c.s_3d),
                               params=list(c.params), reward_summary=reward_summary(c.reward_source),
                               reward_is_stock=c.reward_source is None, error=c.error, attempts=c.attempts,
-                              metrics=metrics, url=candidate_url(c.id), picture_url=f"{candidate_url(c.id)}/picture")
+                              metrics=metrics, url=candidate_url(c.id), picture_url=f"{candidate_url(c.id)}/picture",
+                              robustness=robustness_of(metrics))
+
+
+def robustness_of(metrics: dict[str, float]) -> m.RobustnessOut | None:
+    """The robustness fields of a candidate's metrics (services/orchestrator/trainers.robustness_metrics)."""
+    if "robust_s_p10" not in metrics:
+        return None
+    models = int(metrics.get("robust_models", 0))
+    per_metre = metrics.get("energy_per_metre")
+    return m.RobustnessOut(s_mean=metrics["robust_s_mean"], s_p10=metrics["robust_s_p10"],
+                           robustness=metrics.get("robustness"),
+                           s_perturbed=[metrics[f"robust_s_{i}"] for i in range(models) if f"robust_s_{i}" in metrics],
+                           efficiency=1.0 / per_metre if per_metre else 0.0)
 
 
 def _ordered(query):
@@ -165,8 +182,19 @@ def archive(db: Database, run_id: str) -> m.Archive:
     with db.read() as session:
         run = _get_run(session, run_id)
         rows = list(session.scalars(_ordered(sa.select(Candidate).where(Candidate.run_id == run_id))))
+    front = selection.pareto_front([_engine_record(c) for c in rows])
     return m.Archive(run_id=run_id, task=run.task, parameter_names=get_task(run.task).design_space.names,
-                     best_candidate_id=run.best_candidate_id, candidates=[candidate_summary(c) for c in rows])
+                     best_candidate_id=run.best_candidate_id, candidates=[candidate_summary(c) for c in rows],
+                     select=str((run.spec or {}).get("select", "s")), pareto_front=[r.candidate_id for r in front])
+
+
+def _engine_record(c: Candidate) -> CandidateRecord:
+    """A stored candidate as the engine's record (what engine/selection.py reads)."""
+    state = CandidateRecordState.SUCCEEDED if c.state == CandidateState.SUCCEEDED and c.s is not None \
+        else CandidateRecordState.FAILED
+    return CandidateRecord(candidate_id=c.id, round=c.round, design_index=c.design_index,
+                           reward_index=c.reward_index, params=list(c.params or []), state=state, s=_finite(c.s),
+                           metrics={k: float(v) for k, v in (c.metrics or {}).items() if isinstance(v, int | float)})
 
 
 def round_transcript(db: Database, run_id: str, k: int) -> m.RoundTranscript:

@@ -20,7 +20,6 @@ from services.llm_gateway import LLMRequest, LLMResult
 from services.orchestrator.engine import step_keys
 from services.orchestrator.engine.agents import RequestFactory
 from services.orchestrator.engine.archive import Archive
-from services.orchestrator.engine.selection import Selection
 from services.orchestrator.engine.ports import LLMPort, StepStore, TrainerPort, TrainingOutcome
 from services.orchestrator.engine.prompt_templates import judge_personas
 from services.orchestrator.engine.records import (
@@ -33,6 +32,7 @@ from services.orchestrator.engine.records import (
     RewardProposal,
     RoundRecord,
 )
+from services.orchestrator.engine.selection import Selection
 from services.orchestrator.engine.spec import RunSpec
 from services.trainer_worker.hyperparams import Budget
 from services.trainer_worker.job import TrainingJob

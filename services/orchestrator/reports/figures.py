@@ -412,3 +412,60 @@ def similarity_figure(panels: Sequence[tuple[str, Sequence[str], np.ndarray]], c
         ax.set_title(title)
     fig.colorbar(image, ax=list(axes.flat), shrink=0.8, label="cosine similarity")
     return _png(fig)
+
+
+# ---- robustness and the Pareto front (issue #20) ---------------------------------------------------
+PARETO_AXES = ("S", "robustness (S_p10 / S)", "efficiency (m per unit control energy)")
+
+
+@_styled
+def pareto_figure(points: Sequence[tuple[str, tuple[float, float, float]]], front: Sequence[str],
+                  selected: Sequence[str] = (), hypervolume: float | None = None, title: str = "") -> bytes:
+    """The run's candidates over (S, robustness, efficiency) in the three 2-D projections; the Pareto front
+    (over all three objectives) in colour, the rounds' selected winners ringed."""
+    if not points:
+        raise ValueError("pareto_figure needs at least one scored candidate")
+    fig, axes = _figure("panel_row", nrows=1, ncols=3)
+    on_front, chosen = set(front), set(selected)
+    for ax, (i, j) in zip(axes, ((0, 1), (0, 2), (1, 2)), strict=True):
+        for group, colour, label in ((False, "#bbbbbb", "dominated"), (True, METHOD_COLOURS["d2c"], "Pareto front")):
+            xs = [p[i] for cid, p in points if (cid in on_front) is group]
+            ys = [p[j] for cid, p in points if (cid in on_front) is group]
+            if xs:
+                ax.scatter(xs, ys, s=28, color=colour, label=label, zorder=3 if group else 2)
+        ringed = [p for cid, p in points if cid in chosen]
+        if ringed:
+            ax.scatter([p[i] for p in ringed], [p[j] for p in ringed], s=110, facecolors="none",
+                       edgecolors="#d62728", linewidths=1.5, label="selected", zorder=4)
+        ax.set_xlabel(PARETO_AXES[i])
+        ax.set_ylabel(PARETO_AXES[j])
+    axes[0].legend(loc="best")
+    heading = title or "Pareto front over (S, robustness, efficiency)"
+    if hypervolume is not None:
+        heading += f" — normalised 3-D hypervolume {hypervolume:.3f}"
+    fig.suptitle(heading)
+    fig.tight_layout()
+    return _png(fig)
+
+
+@_styled
+def perturbation_bars_figure(candidates: Sequence[tuple[str, float, Sequence[float]]], title: str = "") -> bytes:
+    """Per candidate: S on the nominal model and S under each perturbed model, grouped bars."""
+    if not candidates:
+        raise ValueError("perturbation_bars_figure needs at least one candidate")
+    models = max(len(s) for _, _, s in candidates)
+    fig, ax = _figure("wide")
+    width = 0.8 / (models + 1)
+    x = np.arange(len(candidates))
+    ax.bar(x - 0.4 + width / 2, [c[1] for c in candidates], width, color="#444444", label="nominal")
+    cmap = plt.get_cmap("viridis")
+    for m in range(models):
+        values = [c[2][m] if m < len(c[2]) else 0.0 for c in candidates]
+        ax.bar(x - 0.4 + width * (m + 1.5), values, width, color=cmap(m / max(models - 1, 1)),
+               label=f"perturbed {m}" if models <= 8 else None)
+    ax.set_xticks(x, [c[0] for c in candidates], rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("S (m)")
+    ax.set_title(title or "S under each perturbed model")
+    ax.legend(loc="best", ncol=3, fontsize=7)
+    fig.tight_layout()
+    return _png(fig)

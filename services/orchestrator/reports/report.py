@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from services.llm_gateway.ledger import summarize
+from services.orchestrator.analysis.hypervolume import hypervolume
+from services.orchestrator.engine import selection
 from services.orchestrator.engine.records import CandidateRecord, CandidateState, RoundRecord
 from services.orchestrator.engine.spec import Method
 from services.orchestrator.reports import figures as fig
@@ -92,6 +94,9 @@ def run_report(run: RunData, *, default_s: float | None = None, default_source: 
     report.sections.append(_reward_section(run))
     report.sections.append(_rounds_section(outcome.rounds, outcome.best_per_round))
     report.sections.append(_candidates_section(outcome.archive))
+    robustness = robustness_section(outcome.archive, outcome.rounds, spec.select.value)
+    if robustness is not None:
+        report.sections.append(robustness)
     report.sections.append(_reliability_section(run))
     report.sections.append(_budget_section(run))
     report.sections.append(_roles_section(run))
@@ -228,6 +233,61 @@ def _candidates_section(archive: Sequence[CandidateRecord]) -> Section:
     return Section("Candidates", [Table(["Candidate", "Round", "Design", "Reward", "S", "S_3d", "State", "Error"],
                                         rows, numeric=[False, True, True, True, True, True],
                                         caption="Every candidate of the run, by round and S.")])
+
+
+def robustness_section(archive: Sequence[CandidateRecord], rounds: Sequence[RoundRecord],
+                       select: str = "s", bars: int = 12) -> Section | None:
+    """Robustness under domain randomisation: the figures per candidate, the Pareto front over (S, robustness,
+    efficiency) in 2-D projections with its normalised 3-D hypervolume, and S under each perturbed model for
+    the best `bars` candidates by S. None when no candidate has a robustness evaluation."""
+    scored = [c for c in archive if c.state is CandidateState.SUCCEEDED and c.s is not None]
+    evaluated = [c for c in scored if "robust_s_p10" in c.metrics]
+    if not evaluated:
+        return None
+    front = selection.pareto_front(scored)
+    on_front = {c.candidate_id for c in front}
+    winners = [r.winner_id for r in rounds if r.winner_id]
+    section = Section("Robustness and the Pareto front")
+    section.blocks.append(Note(f"Every candidate was also scored on perturbed models of its design (friction, body "
+                               f"masses, actuator gear, observation noise; docs/evaluation.md). Selection: "
+                               f"{select}."))
+    ordered = sorted(scored, key=lambda c: (-c.score, c.candidate_id))
+    rows = []
+    for c in ordered:
+        s, robust, eff = selection.objectives(c)
+        rows.append([c.candidate_id, str(c.round), fmt(c.s), fmt(c.metrics.get("robust_s_mean")),
+                     fmt(c.metrics.get("robust_s_p10")), fmt(c.metrics.get("robustness"), 2), fmt(eff, 3),
+                     "yes" if c.candidate_id in on_front else "", "yes" if c.candidate_id in winners else ""])
+    section.blocks.append(Table(["Candidate", "Round", "S", "S mean (perturbed)", "S_p10", "Robustness",
+                                 "Efficiency", "Pareto front", "Selected"], rows,
+                                numeric=[False, True, True, True, True, True, True],
+                                caption="Robustness = S_p10 / S; efficiency = metres per unit control energy."))
+    points = [(c.candidate_id, selection.objectives(c)) for c in scored]
+    try:
+        volume = normalised_hypervolume([p for _, p in points])
+    except ValueError:  # an objective that is 0 for every candidate (e.g. nobody moved): no volume to show
+        volume = None
+    section.blocks.append(Figure("pareto_front", fig.pareto_figure(points, sorted(on_front), winners, volume),
+                                 caption="The run's candidates over (S, robustness, efficiency), three 2-D "
+                                         "projections; coloured: the 3-D Pareto front; ringed: the rounds' "
+                                         "selected winners.",
+                                 alt="Pareto front scatter plots"))
+    top = [c for c in ordered if "robust_s_p10" in c.metrics][:bars]
+    series = [(c.candidate_id, float(c.s), [c.metrics[f"robust_s_{i}"] for i in range(int(c.metrics.get(
+        "robust_models", 0))) if f"robust_s_{i}" in c.metrics]) for c in top]
+    section.blocks.append(Figure("perturbation_bars", fig.perturbation_bars_figure(series),
+                                 caption=f"S on the nominal model and under each perturbed model, the best "
+                                         f"{len(top)} candidates by S.", alt="grouped bars of S per perturbation"))
+    return section
+
+
+def normalised_hypervolume(points: Sequence[tuple[float, float, float]]) -> float:
+    """The 3-D hypervolume (analysis/hypervolume.py) of points scaled by their per-objective maxima, reference 0."""
+    a = np.asarray(points, dtype=np.float64)
+    tops = a.max(axis=0)
+    if a.size == 0 or np.any(tops <= 0):
+        raise ValueError("every objective needs a positive maximum")
+    return float(hypervolume(np.clip(a / tops, 0.0, None), [0.0, 0.0, 0.0]))
 
 
 def _reliability_section(run: RunData) -> Section:
