@@ -291,12 +291,16 @@ const COLUMNS = [
   { key: "state", label: "state" },
   { key: "s", label: "S", num: true },
   { key: "s_3d", label: "S_3d", num: true },
+  // Robustness under domain randomisation (issue #20): S_p10 and S_p10 / S; ◆ marks the run's Pareto front.
+  { key: "s_p10", label: "S_p10", num: true, get: (c) => (c.robustness ? c.robustness.s_p10 : null) },
+  { key: "robustness", label: "robust.", num: true, get: (c) => (c.robustness ? c.robustness.robustness : null) },
   { key: "params", label: "parameters", sortable: false },
   { key: "reward_summary", label: "reward" },
 ];
 function sortCandidates(list) {
   const { key, asc } = state.sort;
-  const val = (c) => c[key];
+  const column = COLUMNS.find((c) => c.key === key);
+  const val = column && column.get ? column.get : (c) => c[key];
   return [...list].sort((a, b) => {
     const va = val(a), vb = val(b);
     if (va === vb) return a.id < b.id ? -1 : 1;
@@ -316,16 +320,20 @@ function candidateTable(archive, runId, winners) {
       tick(true);
     },
   }, c.label)));
+  const front = new Set(archive.pareto_front || []);
   const rows = sortCandidates(archive.candidates).map((c) => h("tr", {
       class: "clickable" + (winners.has(c.id) ? " winner" : ""), dataset: { candidate: c.id, state: c.state },
       onclick: () => (location.hash = "#/candidates/" + encodeURIComponent(c.id)) },
     h("td", {}, c.state === "succeeded" || c.state === "failed" || c.state === "training" || c.state === "pending" ?
       image(c.picture_url, "thumb", "design of " + c.id) : null),
     h("td", { class: "mono" }, h("a", { href: "#/candidates/" + encodeURIComponent(c.id) }, shortId(c.id, runId)),
-      winners.has(c.id) ? h("span", { class: "small muted", title: "round winner" }, " ★") : null),
+      winners.has(c.id) ? h("span", { class: "small muted", title: "round winner" }, " ★") : null,
+      front.has(c.id) ? h("span", { class: "small muted pareto", title: "on the Pareto front (S, robustness, efficiency)" }, " ◆") : null),
     h("td", { class: "num" }, c.round),
     h("td", {}, badge(c.state), c.error ? h("div", { class: "small muted" }, c.error.slice(0, 90)) : null),
     h("td", { class: "num" }, fmt(c.s)), h("td", { class: "num" }, fmt(c.s_3d)),
+    h("td", { class: "num" }, fmt(c.robustness ? c.robustness.s_p10 : null)),
+    h("td", { class: "num" }, c.robustness && c.robustness.robustness !== null ? c.robustness.robustness.toFixed(2) : "–"),
     h("td", { class: "params mono" }, paramsText(c.params, archive.parameter_names)),
     h("td", { class: "reward" }, c.reward_summary)));
   return h("table", { id: "candidates-table" }, h("thead", {}, head), h("tbody", {}, rows));
@@ -446,6 +454,33 @@ function curveChart(curve) {
     svg("title", {}, `${p.steps} steps: reward ${p.eval_reward.toFixed(2)}` + (p.s !== null ? `, S ${p.s.toFixed(1)}` : ""))));
   return chart;
 }
+// S on the nominal model and under each perturbed model (the candidate's robustness evaluation), as bars.
+function robustnessPanel(c) {
+  const r = c.robustness;
+  if (!r) return null;
+  const values = [c.s || 0, ...r.s_perturbed];
+  const W = 560, H = 200, L = 62, B = 30, T = 12, top = Math.max(...values, 1e-9);
+  const bar = (W - L - 10) / values.length;
+  const chart = svg("svg", { class: "chart", viewBox: `0 0 ${W} ${H}`, id: "robustness-chart", role: "img",
+    "aria-label": "S under each perturbed model" });
+  values.forEach((v, i) => {
+    const h_ = ((H - T - B) * Math.max(v, 0)) / top;
+    chart.append(svg("rect", { class: i === 0 ? "bar nominal" : "bar", x: L + i * bar + 2, y: H - B - h_,
+      width: bar - 4, height: h_, fill: i === 0 ? "#444" : "#1f5fa8" },
+      svg("title", {}, `${i === 0 ? "nominal" : "perturbed " + (i - 1)}: S = ${v.toFixed(1)}`)));
+    chart.append(svg("text", { x: L + (i + 0.5) * bar, y: H - B + 14, "text-anchor": "middle" }, i === 0 ? "nom." : String(i - 1)));
+  });
+  chart.append(svg("text", { x: L - 6, y: T + 8, "text-anchor": "end" }, top.toPrecision(4)),
+    svg("line", { class: "axis", x1: L, x2: W - 8, y1: H - B, y2: H - B }));
+  return h("div", { class: "panel", id: "robustness" }, h("h2", {}, "Robustness under perturbed physics"),
+    h("div", { class: "stats" },
+      h("div", { class: "stat" }, h("div", { class: "value", id: "robust-p10" }, fmt(r.s_p10)), h("div", { class: "label" }, "S_p10")),
+      h("div", { class: "stat" }, h("div", { class: "value" }, fmt(r.s_mean)), h("div", { class: "label" }, "S mean (perturbed)")),
+      h("div", { class: "stat" }, h("div", { class: "value" }, r.robustness === null ? "–" : r.robustness.toFixed(2)),
+        h("div", { class: "label" }, "robustness = S_p10 / S")),
+      h("div", { class: "stat" }, h("div", { class: "value" }, r.efficiency.toPrecision(3)), h("div", { class: "label" }, "efficiency (m per unit energy)"))),
+    chart);
+}
 function kv(obj, digits = 4) {
   return h("dl", { class: "kv" }, Object.entries(obj).map(([k, v]) => [h("dt", {}, k),
     h("dd", {}, typeof v === "number" ? Number(v).toPrecision(digits) : String(v))]));
@@ -470,7 +505,8 @@ async function candidatePage(candidateId, force) {
     h("a", { href: "#", onclick: (e) => { e.preventDefault(); download(a.url, a.name); } }, a.name),
     h("span", { class: "small muted" }, ` ${a.kind}, ${fmtInt(a.size_bytes)} bytes`)))) :
     h("p", { class: "muted" }, "no files yet");
-  const metrics = Object.fromEntries(Object.entries(c.metrics).filter(([k]) => !k.startsWith("reward_")));
+  const metrics = Object.fromEntries(Object.entries(c.metrics).filter(([k]) => !k.startsWith("reward_") &&
+    !k.startsWith("robust_")));
   const rewardTerms = Object.fromEntries(Object.entries(c.metrics).filter(([k]) => k.startsWith("reward_")));
   show(
     h("p", {}, h("a", { href: "#/runs/" + encodeURIComponent(c.run_id) }, "← run " + c.run_id)),
@@ -489,6 +525,7 @@ async function candidatePage(candidateId, force) {
         h("h3", {}, "Metrics"), Object.keys(metrics).length ? kv(metrics) : h("p", { class: "muted" }, "none yet"),
         Object.keys(rewardTerms).length ? [h("h3", {}, "Reward terms"), kv(rewardTerms)] : null,
         h("h3", {}, "Files"), files)),
+    ...(c.robustness ? [robustnessPanel(c)] : []),
     h("div", { class: "grid" },
       h("div", { class: "panel" }, h("h2", {}, "Reward code"), h("pre", { id: "reward-code" }, c.reward_code)),
       h("div", { class: "panel" }, h("h2", {}, "Validation report"), validation)),
