@@ -30,6 +30,25 @@ class FakeTrainer:
                                            "uprightness": 0.9, "control_energy": 3.0, "fall_rate": 0.1})
 
 
+class RobustFakeTrainer(FakeTrainer):
+    """FakeTrainer plus the robustness figures (services/orchestrator/trainers.robustness_metrics) by formula:
+    a body keeps less of its S under perturbation the larger its first parameter; efficiency falls with S."""
+
+    def train(self, jobs):
+        by_id = {j.candidate_id: j for j in jobs}
+        for outcome in super().train(jobs):
+            job = by_id[outcome.candidate_id]
+            if outcome.ok and job.robustness_profile() is not None:
+                keep = 1.0 / (1.0 + 10 * abs(job.params[0]))
+                perturbed = [outcome.s * keep * f for f in (0.8, 0.9, 1.0, 1.1)]
+                p10 = 0.8 * outcome.s * keep * 1.03
+                outcome.metrics.update({"robust_s_mean": sum(perturbed) / 4, "robust_s_p10": p10,
+                                        "robustness": p10 / outcome.s, "robust_models": 4.0,
+                                        "energy_per_metre": outcome.s / 100.0,
+                                        **{f"robust_s_{i}": v for i, v in enumerate(perturbed)}})
+            yield outcome
+
+
 class ScriptedTransport:
     """The offline agents, except where `script[(role, phase, index_or_None, attempt)]` gives the text."""
 

@@ -68,3 +68,27 @@ def test_the_archive_uses_the_runs_selection_and_the_digest_shows_the_front():
     assert "S_p10 under perturbed physics = 570.0, robustness = 0.95" in digest
     paper = Archive(CRAFTED).digest(3)  # select s: the paper's digest, no robustness figures
     assert "Pareto" not in paper and "S_p10" not in paper and Archive(CRAFTED).round_winner(1).candidate_id == "a"
+
+
+def test_the_engine_selects_by_the_runs_rule_and_only_the_stability_judge_sees_robustness(harness):
+    from engine_fakes import RobustFakeTrainer
+
+    from services.orchestrator.engine import selection
+    from services.orchestrator.engine.spec import RunSpec
+
+    engine, _, _, trainer, _, transport, _ = harness(trainer=RobustFakeTrainer())
+    out = engine.run(RunSpec(task="ant", rounds=2, designs=3, rewards=2, budget="smoke", select="pareto"), "run-p")
+    assert {j.robustness for j in trainer.jobs} == {"default"}  # every candidate is evaluated
+    for record in out.rounds:
+        chosen = selection.pareto_winner(record.candidates)
+        assert record.winner_id == chosen.candidate_id
+    # Round 2's agents saw round 1's Pareto front in their digest.
+    thesis = next(c for c in transport.calls if c.phase == "thesis" and "Pareto front of round 1" in
+                  c.messages[-1].content)
+    assert "(selected)" in thesis.messages[-1].content
+    judges = {c.context["persona"]: c for c in transport.calls if c.phase == "judge"}
+    assert "robust_s_p10" in judges["stability"].context["evaluation"]
+    assert "robustness under perturbed physics" in judges["stability"].messages[0].content
+    for persona in ("speed", "efficiency", "novelty"):
+        assert not any(k.startswith("robust") for k in judges[persona].context["evaluation"])
+        assert "perturbed physics" not in judges[persona].messages[0].content

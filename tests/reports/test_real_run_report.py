@@ -24,7 +24,7 @@ def check_real_report(out: Path, run_id: str, report_dir: Path, capsys) -> None:
     # Every figure the markdown links exists, and the HTML carries the same figures inline.
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
     assert {"figures/best_so_far.png", "figures/best_design.png", "figures/training_curve.png",
-            "figures/round_winners.png"} <= set(links)
+            "figures/round_winners.png", "figures/pareto_front.png", "figures/perturbation_bars.png"} <= set(links)
     assert html.count('src="data:image/png;base64,') == len(links)
     assert not re.search(r'(src|href)="(https?:)?//', html)
     assert f"html: {report_dir / 'report.html'}" in printed
