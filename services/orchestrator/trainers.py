@@ -57,6 +57,7 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
     deterministic = result.evaluation.get("deterministic")
     if deterministic is not None:
         metrics["score_deterministic"] = deterministic.s
+    metrics.update(robustness_metrics(result))
     timing = result.timing
     untrained = untrained_score(artifact_dir)
     if untrained is not None:
@@ -86,6 +87,19 @@ def untrained_score(artifact_dir: str | None) -> float | None:
         return None
     first = curve[0] if curve else None
     return float(first.s) if first is not None and first.steps == 0 and first.s is not None else None
+
+
+def robustness_metrics(result: CandidateResult) -> dict[str, float]:
+    """The robustness evaluation as engine metrics: `robust_s_mean`, `robust_s_p10`, `robustness` (S_p10 / S;
+    absent when S <= 0) and `robust_s_<i>`, S under perturbed model i (none without the evaluation)."""
+    r = getattr(result, "robustness", None)
+    if r is None:
+        return {}
+    metrics = {"robust_s_mean": r.s_mean, "robust_s_p10": r.s_p10, "robust_models": float(r.models)}
+    if r.robustness is not None:
+        metrics["robustness"] = r.robustness
+    metrics.update({f"robust_s_{i}": s for i, s in enumerate(r.s_perturbed)})
+    return metrics
 
 
 def outcome_from_pool_result(r) -> TrainingOutcome:

@@ -24,7 +24,7 @@ def check_real_report(out: Path, run_id: str, report_dir: Path, capsys) -> None:
     # Every figure the markdown links exists, and the HTML carries the same figures inline.
     links = [link for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md) if link.startswith("figures/")]
     assert {"figures/best_so_far.png", "figures/best_design.png", "figures/training_curve.png",
-            "figures/round_winners.png"} <= set(links)
+            "figures/round_winners.png", "figures/pareto_front.png", "figures/perturbation_bars.png"} <= set(links)
     assert html.count('src="data:image/png;base64,') == len(links)
 
     # The best candidate and the other round's winner in motion: mp4 files a player decodes (one frame per
