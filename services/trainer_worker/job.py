@@ -40,6 +40,10 @@ class TrainingJob(BaseModel):
     artifact_dir: str
     # Per-candidate wall-clock limit for the pool (seconds); None: the pool's own limit.
     timeout_s: Annotated[float, Field(gt=0)] | None = None
+    # Successive halving: train only until this many env steps (rounded up to the next evaluation
+    # boundary), keep the training state's checkpoint and report S there; a later job without it (same
+    # fingerprint) continues from the checkpoint to the full budget. None: the full budget.
+    stop_at_steps: Annotated[int, Field(ge=1)] | None = None
 
     @field_validator("params")
     @classmethod
@@ -73,7 +77,8 @@ class TrainingJob(BaseModel):
         return resolve(self.task, self.budget)
 
     def fingerprint(self) -> str:
-        """sha256 of everything that determines the result (not the id, folder or timeout)."""
+        """sha256 of everything that determines the result (not the id, folder, timeout or stop_at_steps: a job
+        stopped early and continued trains to the same result as one trained straight through)."""
         payload = {
             "task": self.task,
             "params": self.params,

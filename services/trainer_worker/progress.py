@@ -18,6 +18,9 @@ class ProgressEvent(BaseModel):
     total_steps: int
     elapsed_s: float
     steps_per_second: float | None = None
+    # The curve point at `steps` (segmented training: after every segment): evaluation reward and S.
+    eval_reward: float | None = None
+    s: float | None = None
 
 
 ProgressFn = Callable[[ProgressEvent], None]

@@ -25,7 +25,14 @@ class FakeTrainer:
                 continue
             bonus = int(hashlib.sha256((job.reward_source or "").encode()).hexdigest()[:4], 16) % 100
             s = 1000.0 * sum(job.params) + bonus
-            yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s, s_3d=1.1 * s,
+            total = job.hyperparams().num_timesteps
+            if job.stop_at_steps is not None and job.stop_at_steps < total:
+                # A halving rung: S grows with the steps trained, so the rung's ranking is the full budget's.
+                rung_s = s * job.stop_at_steps / total
+                yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=rung_s, s_3d=1.1 * rung_s,
+                                      env_steps=job.stop_at_steps, partial=True)
+                continue
+            yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s, s_3d=1.1 * s, env_steps=total,
                                   metrics={"forward_velocity": s / 1000, "episode_length": 400.0,
                                            "uprightness": 0.9, "control_energy": 3.0, "fall_rate": 0.1})
 

@@ -34,6 +34,10 @@ class TrainingOutcome(BaseModel):
     artifact_dir: str | None = None
     worker: str | None = None  # the trainer that trained it (ray-3, batched-0, ...)
     program_call: str | None = None  # the compiled-program call it trained in (shared by its batch-mates)
+    # Env steps trained. With `partial`, the job stopped at its `stop_at_steps` (a halving rung): `s` is S at
+    # that point, not a full-budget S, and the trainer kept the candidate's checkpoint to continue it.
+    env_steps: int | None = None
+    partial: bool = False
 
 
 class TrainerPort(Protocol):

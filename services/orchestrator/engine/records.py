@@ -72,6 +72,11 @@ class CandidateRecord(BaseModel):
     # Set when the design or the reward is the engine's fallback, not an agent's answer (docs/architecture.md,
     # "Fallbacks"): what was replaced and why.
     fallback: str | None = None
+    # Successive halving (RunSpec.schedule): env steps trained, the rung a stopped candidate stopped at (None:
+    # trained to the full budget) and its S there. A stopped candidate has no `s`: rankings see full-budget S only.
+    env_steps: int | None = None
+    stopped_rung: int | None = None
+    s_rung: float | None = None
 
     @property
     def score(self) -> float:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -46,6 +46,13 @@ class RunSpec(BaseModel):
     top_k: Annotated[int, Field(ge=1, le=50, description="archive entries in the digest")] = 5
     design_repairs: Annotated[int, Field(ge=0, le=5)] = 2
     reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+    schedule: Literal["full", "halving"] = Field(
+        "full", description="training schedule of a round's candidates: full (the paper: every candidate gets the "
+                            "whole budget) or halving (successive halving: all to budget/eta^rungs, the top 1/eta "
+                            "continue, ...; the round's winner always reaches the full budget)")
+    halving_eta: Annotated[int, Field(ge=2, le=8, description="successive halving: keep the top 1/eta per rung")] = 2
+    halving_rungs: Annotated[int, Field(ge=1, le=6, description="successive halving: rungs before the full "
+                                                                "budget (budget/eta^rungs ... budget/eta)")] = 2
 
     @field_validator("task")
     @classmethod

@@ -10,6 +10,7 @@ that knows their shape:
     r{k}/antithesis/{i}       a Critique of thesis i (also critique: of the design the rewards are for)
     r{k}/reward/{i}/{j}       RewardProposal j for design i
     r{k}/train/{candidate}    a CandidateRecord with its training outcome
+    r{k}/rung/{j}/{candidate} successive halving: the candidate's outcome at rung j (S at budget/eta^(R-j))
     r{k}/judge/{persona}      a JudgeCritique of round k's winner
     r{k}/round                the round's result as the engine decided it: {winner_id, best_s}
     r{k}/bo/ask               BO's proposed points of batch k
@@ -30,6 +31,7 @@ _KEY = re.compile(r"^r(?P<round>\d+)/(?P<kind>[a-z_]+)(?:/(?P<rest>.+))?$")
 _INDEX = re.compile(r"^\d+$")
 _PAIR = re.compile(r"^(\d+)/(\d+)$")
 _NAME = re.compile(r"^[A-Za-z0-9._-]+$")
+_RUNG = re.compile(r"^(\d+)/([A-Za-z0-9._-]+)$")
 
 
 @dataclass(frozen=True)
@@ -39,14 +41,14 @@ class StepKey:
 
     round: int
     kind: str
-    index: int | None = None  # design / critique index; the design index of a reward
+    index: int | None = None  # design / critique index; the design index of a reward; a rung's index
     sample: int | None = None  # a reward's index among its design's programs
     name: str | None = None  # a candidate id (train) or a judge persona (judge)
 
     @property
     def phase(self) -> str:
         """The round phase the step belongs to (bo designs are proposals, bo_ask is BO's own)."""
-        return {"train": "training", "round": "judge", "bo_ask": "synthesis", "bo": "synthesis"}.get(self.kind,
+        return {"train": "training", "rung": "training", "round": "judge", "bo_ask": "synthesis", "bo": "synthesis"}.get(self.kind,
                                                                                                     self.kind)
 
 
@@ -69,6 +71,10 @@ def reward(round_index: int, design_index: int, sample: int) -> str:
 
 def train(round_index: int, candidate_id: str) -> str:
     return f"r{round_index}/train/{_checked_name(candidate_id)}"
+
+
+def rung(round_index: int, rung_index: int, candidate_id: str) -> str:
+    return f"r{round_index}/rung/{rung_index}/{_checked_name(candidate_id)}"
 
 
 def judge(round_index: int, persona: str) -> str:
@@ -106,6 +112,8 @@ def parse(key: str) -> StepKey | None:
         return None
     if kind == "reward" and rest and (pair := _PAIR.match(rest)):
         return StepKey(k, "reward", index=int(pair.group(1)), sample=int(pair.group(2)))
+    if kind == "rung" and rest and (pair := _RUNG.match(rest)):
+        return StepKey(k, "rung", index=int(pair.group(1)), name=pair.group(2))
     if kind in ("train", "judge") and rest and _NAME.match(rest):
         return StepKey(k, kind, name=rest)
     if kind == "round" and rest is None:

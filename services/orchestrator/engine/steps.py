@@ -33,7 +33,7 @@ from services.orchestrator.engine.records import (
     RoundRecord,
 )
 from services.orchestrator.engine.spec import RunSpec
-from services.trainer_worker.hyperparams import Budget
+from services.trainer_worker.hyperparams import Budget, resolve
 from services.trainer_worker.job import TrainingJob
 from shared.design_features import design_features
 
@@ -289,7 +289,84 @@ class RoundSteps:
 
     def train(self, k: int, candidates: Sequence[CandidateRecord]) -> list[CandidateRecord]:
         """Train the round's candidates that have no stored result (all in one call: the trainer batches
-        them); store each as it finishes; add every one to the archive, in the given order."""
+        them); store each as it finishes; add every one to the archive, in the given order.
+
+        With the spec's `schedule = "halving"`, the candidates go through successive halving first
+        (`halving`): those it stops keep their rung's S in `s_rung` and no `s`; the rest train to the
+        full budget here."""
+        stopped: dict[str, CandidateRecord] = {}
+        if self.spec.schedule == "halving":
+            stopped = self.halving(k, candidates)
+        full = self._train_full(k, [c for c in candidates if c.candidate_id not in stopped])
+        by_id = {**stopped, **{r.candidate_id: r for r in full}}
+        ordered = [by_id[c.candidate_id] for c in candidates]
+        for record in ordered:
+            self.archive.add(record)
+            self.state.stats.count_candidate(record)
+        return ordered
+
+    def rung_steps(self) -> list[int]:
+        """Env steps of the halving rungs: budget/eta^R, ..., budget/eta (R = the spec's halving_rungs)."""
+        total = resolve(self.spec.task, Budget(profile=self.spec.budget)).num_timesteps
+        eta, rungs = self.spec.halving_eta, self.spec.halving_rungs
+        return [max(1, total // eta ** (rungs - j)) for j in range(rungs)]
+
+    def halving(self, k: int, candidates: Sequence[CandidateRecord]) -> dict[str, CandidateRecord]:
+        """Successive halving of a round's candidates: at every rung the live candidates train to its step
+        target (continuing from their checkpoints) and the top ceil(n/eta) by S at the rung live on; the
+        others are stopped there (final records: `stopped_rung`, `s_rung`, `env_steps`, no `s`), failed ones
+        fail. Returns the stopped and failed candidates' records (stored under their train keys); the
+        survivors train to the full budget afterwards, so the round's winner has a full-budget S."""
+        eta = self.spec.halving_eta
+        finished: dict[str, CandidateRecord] = {}
+        # Every decision is recomputed from the memoised rung outcomes, so a resumed run decides as before.
+        alive = list(candidates)
+        for j, target in enumerate(self.rung_steps()):
+            if len(alive) <= 1:
+                break
+            outcomes = self._train_rung(k, j, target, alive)
+            ok = sorted((c for c in alive if outcomes[c.candidate_id].ok and outcomes[c.candidate_id].s is not None),
+                        key=lambda c: (-(outcomes[c.candidate_id].s or 0.0), c.candidate_id))
+            keep = {c.candidate_id for c in ok[:max(1, -(-len(alive) // eta))]}
+            for c in alive:
+                if c.candidate_id in keep:
+                    continue
+                o = outcomes[c.candidate_id]
+                record = with_outcome(c, o).model_copy(update={"s": None, "s_3d": None, "stopped_rung": j,
+                                                               "s_rung": o.s if o.ok else None})
+                self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
+                finished[c.candidate_id] = record
+                self.progress("candidate", {"round": k, "candidate_id": c.candidate_id, "s": None,
+                                            "s_rung": record.s_rung, "rung": j, "state": record.state.value})
+            self.progress("rung", {"round": k, "rung": j, "steps": target, "trained": len(alive),
+                                   "continue": sorted(keep)})
+            alive = [c for c in alive if c.candidate_id in keep]
+        return finished
+
+    def _train_rung(self, k: int, j: int, target: int, alive: Sequence[CandidateRecord]) -> dict[str, TrainingOutcome]:
+        """Outcomes of training `alive` to `target` env steps (memoised per candidate under r{k}/rung/{j}/...)."""
+        out: dict[str, TrainingOutcome] = {}
+        jobs = []
+        for c in alive:
+            stored = self.stored(step_keys.rung(k, j, c.candidate_id))
+            if stored is not None:
+                out[c.candidate_id] = TrainingOutcome.model_validate(stored)
+            else:
+                jobs.append(self.job_for(c).model_copy(update={"stop_at_steps": target}))
+        if jobs:
+            self.check_stop(f"r{k}/rung/{j}")
+            self.progress("training", {"round": k, "candidates": len(jobs), "rung": j, "steps": target})
+            for outcome in self.trainer.train(jobs):
+                self.store_step(step_keys.rung(k, j, outcome.candidate_id), outcome.model_dump(mode="json"))
+                out[outcome.candidate_id] = outcome
+        for c in alive:
+            if c.candidate_id not in out:
+                out[c.candidate_id] = TrainingOutcome(candidate_id=c.candidate_id, ok=False,
+                                                      error="the trainer pool returned no result")
+        return out
+
+    def _train_full(self, k: int, candidates: Sequence[CandidateRecord]) -> list[CandidateRecord]:
+        """The candidates trained to the full budget (stored results read back), in the given order."""
         done: dict[str, CandidateRecord] = {}
         jobs = []
         for c in candidates:
@@ -316,11 +393,7 @@ class RoundSteps:
                                               "error": "the trainer pool returned no result"})
                 self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
                 done[c.candidate_id] = record
-        ordered = [done[c.candidate_id] for c in candidates]
-        for record in ordered:
-            self.archive.add(record)
-            self.state.stats.count_candidate(record)
-        return ordered
+        return [done[c.candidate_id] for c in candidates]
 
     # ---- judges and feedback ----------------------------------------------------------------------
     def judge(self, k: int, winner: CandidateRecord) -> list[JudgeCritique]:
@@ -387,7 +460,7 @@ def with_outcome(record: CandidateRecord, outcome: TrainingOutcome) -> Candidate
         "state": CandidateState.SUCCEEDED if outcome.ok else CandidateState.FAILED,
         "s": outcome.s, "s_3d": outcome.s_3d, "metrics": outcome.metrics, "error": outcome.error,
         "attempts": outcome.attempts, "artifact_dir": outcome.artifact_dir, "worker": outcome.worker,
-        "program_call": outcome.program_call})
+        "program_call": outcome.program_call, "env_steps": outcome.env_steps})
 
 
 def reference_metrics(archive: Archive) -> dict[str, float] | None:

@@ -30,11 +30,12 @@ import optax
 from services.trainer_worker import brax_compat
 from services.trainer_worker.batched.candidate_env import candidate_env
 from services.trainer_worker.batched.evaluate import EvaluationRuns, evaluation_program, evaluation_runs
+from services.trainer_worker.batched.segments import evaluation_run
 from services.trainer_worker.batched.reward_dispatch import RewardTable
 from services.trainer_worker.hyperparams import PPOHyperparams
 from shared.envs.codesign_env import CoDesignEnv
 
-__all__ = ["CandidateInputs", "EvaluationRuns", "PPOOutputs", "PPOProgram", "evaluation_program"]
+__all__ = ["CandidateInputs", "EvaluationRuns", "PPOOutputs", "PPOProgram", "PPOState", "evaluation_program"]
 
 
 class CandidateInputs(NamedTuple):
@@ -44,6 +45,15 @@ class CandidateInputs(NamedTuple):
     init_q: jax.Array  # (nq,) initial pose
     reward_index: jax.Array  # () int32: slot of the candidate's reward program in the RewardTable
     seed: jax.Array  # () int32: the job's seed
+
+
+class PPOState(NamedTuple):
+    """The whole training state between two epochs (a segment boundary): what a checkpoint holds."""
+
+    ts: dict[str, Any]  # optimiser state, network parameters, normaliser, UInt64 env-step counter
+    env_state: Any  # the training envs (brax State of num_envs worlds, auto-reset wrapper state)
+    local_key: jax.Array  # the key the next epoch splits
+    epoch: jax.Array  # () int32: epochs done
 
 
 class PPOOutputs(NamedTuple):
@@ -126,8 +136,9 @@ class PPOProgram:
         return ppo_losses.PPONetworkParams(policy=network.policy_network.init(keys["policy"]),
                                            value=network.value_network.init(keys["value"]))
 
-    # ---- the pure function -----------------------------------------------------------------------
-    def train(self, inputs: CandidateInputs) -> PPOOutputs:
+    # ---- the pure function, and its segments ----------------------------------------------------------
+    def _parts(self, inputs: CandidateInputs):
+        """The candidate's env, networks and epoch function (traced per call; no state of their own)."""
         from brax import envs
         from brax.training import acting, gradients, types
         from brax.training.acme import running_statistics, specs
@@ -211,15 +222,53 @@ class PPOProgram:
             metrics = jax.tree_util.tree_map(jp.mean, metrics)
             return (ts, state, local_key), ((ts["normalizer"], ts["params"].policy), metrics)
 
-        init_params = self.initial_params(network, keys)
-        obs_spec = specs.Array(env_state.obs.shape[-1:], jp.dtype("float32"))
-        ts = {"optimizer": optimizer.init(init_params), "params": init_params,
-              "normalizer": running_statistics.init_state(obs_spec, std_eps=d["normalize_observations_std_eps"],
-                                                          mode=d["normalize_observations_mode"]),
-              "env_steps": types.UInt64(hi=0, lo=0)}
-        first = jax.tree_util.tree_map(jp.asarray, (ts["normalizer"], ts["params"].policy))
-        (ts, _, _), (snapshots, losses) = jax.lax.scan(epoch, (ts, env_state, keys["local"]), (), length=self.epochs)
+        def initial_state() -> PPOState:
+            init_params = self.initial_params(network, keys)
+            obs_spec = specs.Array(env_state.obs.shape[-1:], jp.dtype("float32"))
+            ts = {"optimizer": optimizer.init(init_params), "params": init_params,
+                  "normalizer": running_statistics.init_state(obs_spec, std_eps=d["normalize_observations_std_eps"],
+                                                              mode=d["normalize_observations_mode"]),
+                  "env_steps": types.UInt64(hi=0, lo=0)}
+            return PPOState(ts=ts, env_state=env_state, local_key=keys["local"], epoch=jp.zeros((), jp.int32))
 
-        evaluations = evaluation_runs(env, make_policy, hp, inputs.seed, first, snapshots, self.eval_batch)
+        return env, make_policy, epoch, initial_state
+
+    def start(self, inputs: CandidateInputs):
+        """(the training state before the first epoch, (normaliser, policy) of the step-0 curve point)."""
+        state = self._parts(inputs)[3]()
+        return state, jax.tree_util.tree_map(jp.asarray, self.inference_params(state))
+
+    def segment(self, inputs: CandidateInputs, state: PPOState, epochs: int = 1):
+        """`epochs` epochs (evaluation intervals) from `state`: (state, ((normaliser, policy) after each
+        epoch, stacked), per-epoch loss means). K calls of `epochs` = E/K equal one call of E."""
+        _, _, epoch, _ = self._parts(inputs)
+        (ts, env_state, local_key), (snapshots, losses) = jax.lax.scan(
+            epoch, (state.ts, state.env_state, state.local_key), (), length=epochs)
+        return PPOState(ts=ts, env_state=env_state, local_key=local_key, epoch=state.epoch + epochs), (snapshots, losses)
+
+    def evaluate(self, inputs: CandidateInputs, params, point: jax.Array, kind: jax.Array):
+        """One evaluation run of the protocol with inference `params` (normaliser, policy): `kind` 0 = curve
+        point `point` (stochastic), 1 = the final stochastic run, 2 = the final deterministic run."""
+        env, make_policy, _, _ = self._parts(inputs)
+        return evaluation_run(env, make_policy, self.hp, inputs.seed, params, point, kind)
+
+    def outputs(self, state: PPOState, evaluations: EvaluationRuns, losses) -> PPOOutputs:
+        ts = state.ts
+        return PPOOutputs(normalizer=ts["normalizer"], policy=ts["params"].policy, value=ts["params"].value,
+                          env_steps=ts["env_steps"], evaluations=evaluations, losses=losses)
+
+    @staticmethod
+    def inference_params(state: PPOState):
+        return (state.ts["normalizer"], state.ts["params"].policy)
+
+    def train(self, inputs: CandidateInputs) -> PPOOutputs:
+        env, make_policy, epoch, initial_state = self._parts(inputs)
+        state = initial_state()
+        ts = state.ts
+        first = jax.tree_util.tree_map(jp.asarray, (ts["normalizer"], ts["params"].policy))
+        (ts, _, _), (snapshots, losses) = jax.lax.scan(epoch, (ts, state.env_state, state.local_key), (),
+                                                       length=self.epochs)
+
+        evaluations = evaluation_runs(env, make_policy, self.hp, inputs.seed, first, snapshots, self.eval_batch)
         return PPOOutputs(normalizer=ts["normalizer"], policy=ts["params"].policy, value=ts["params"].value,
                           env_steps=ts["env_steps"], evaluations=evaluations, losses=losses)

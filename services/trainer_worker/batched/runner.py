@@ -393,7 +393,8 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
 def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
               width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
               compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
-              replay_limit_bytes: int | None = None) -> BatchRun:
+              replay_limit_bytes: int | None = None, segmented: bool = False,
+              stop_at_epoch: int | None = None) -> BatchRun:
     """train_batch, also returning each program call's timing."""
     started = time.perf_counter()
     if width is not None and width < 1:
@@ -422,7 +423,13 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
         w = width or len(group)
         for start in range(0, len(group), w):
             chunk = group[start:start + w]
-            results, failed, timing = train_chunk(chunk, table, w, eval_batch, progress, started)
+            if segmented or stop_at_epoch is not None:
+                from services.trainer_worker.batched.segmented import train_chunk_segmented
+
+                results, failed, timing = train_chunk_segmented(chunk, table, w, eval_batch, progress, started,
+                                                                stop_at_epoch=stop_at_epoch)
+            else:
+                results, failed, timing = train_chunk(chunk, table, w, eval_batch, progress, started)
             calls.append(timing)
             diverged.update(failed)
             by_id.update({p.job.candidate_id: r for p, r in zip(chunk, results, strict=True)})
@@ -435,7 +442,8 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
 def train_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
                 width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
                 compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
-                replay_limit_bytes: int | None = None) -> list[CandidateResult]:
+                replay_limit_bytes: int | None = None, segmented: bool = False,
+                stop_at_epoch: int | None = None) -> list[CandidateResult]:
     """Train and evaluate `jobs` (same-task jobs with the same budget train together, PPO or SAC); results in
     job order.
 
@@ -447,8 +455,12 @@ def train_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | Non
     all in parallel; lower it to bound GPU memory). `replay_limit_bytes`: the replay memory one SAC
     program may hold (check_batch). Raises BatchRejected (nothing trained) when a job is unusable,
     TrainingDiverged (the others written, their results attached) when some candidates trained to
-    non-finite values.
+    non-finite values. `segmented`: train epoch by epoch with a checkpoint per candidate after each
+    (segmented.py; a killed call's rerun continues from the last one, same results bit for bit).
+    `stop_at_epoch`: segmented, but only that many epochs (a halving rung): candidates stopped short
+    come back as segmented.PartialResult and keep their checkpoints for a later call to continue.
     """
     return run_batch(jobs, progress, width=width, reward_sources=reward_sources, resume=resume,
                      compilation_cache_dir=compilation_cache_dir, eval_batch=eval_batch,
-                     replay_limit_bytes=replay_limit_bytes).results
+                     replay_limit_bytes=replay_limit_bytes, segmented=segmented,
+                     stop_at_epoch=stop_at_epoch).results

@@ -47,13 +47,24 @@ from services.trainer_worker.batched.evaluate import EvaluationRuns, evaluation_
 from services.trainer_worker.batched.ppo import CandidateInputs
 from services.trainer_worker.batched.replay import ReplayState, RingReplay
 from services.trainer_worker.batched.reward_dispatch import RewardTable
+from services.trainer_worker.batched.segments import evaluation_run
 from services.trainer_worker.hyperparams import SACHyperparams
 from shared.envs.codesign_env import CoDesignEnv
 
-__all__ = ["ALPHA_LEARNING_RATE", "CandidateInputs", "SACOutputs", "SACProgram", "replay_buffer_bytes"]
+__all__ = ["ALPHA_LEARNING_RATE", "CandidateInputs", "SACOutputs", "SACProgram", "SACState", "replay_buffer_bytes"]
 
 # sac.train builds its temperature optimiser as optax.adam(learning_rate=3e-4) whatever learning_rate is.
 ALPHA_LEARNING_RATE = 3e-4
+
+
+class SACState(NamedTuple):
+    """The whole training state between two epochs (a segment boundary): what a checkpoint holds."""
+
+    ts: Any  # brax's sac TrainingState: networks, target Q, optimiser states, log alpha, normaliser, counters
+    env_state: Any  # the training envs
+    buffer_state: ReplayState  # the candidate's replay ring
+    local_key: jax.Array  # the key the next epoch splits
+    epoch: jax.Array  # () int32: epochs done
 
 
 class SACOutputs(NamedTuple):
@@ -195,8 +206,9 @@ class SACProgram:
             alpha_optimizer_state=alpha_optimizer.init(log_alpha), alpha_params=log_alpha,
             normalizer_params=running_statistics.init_state(specs.Array((obs_size,), jp.dtype("float32"))))
 
-    # ---- the pure function -----------------------------------------------------------------------
-    def train(self, inputs: CandidateInputs) -> SACOutputs:
+    # ---- the pure function, and its segments ----------------------------------------------------------
+    def _parts(self, inputs: CandidateInputs):
+        """The candidate's env, networks, prefill and epoch functions (traced per call; no state of their own)."""
         from brax import envs
         from brax.training import acting, gradients
         from brax.training.acme import running_statistics
@@ -290,15 +302,62 @@ class SACProgram:
             metrics = jax.tree_util.tree_map(jp.mean, metrics)
             return (ts, env_state, buffer_state, local_key), ((ts.normalizer_params, ts.policy_params), metrics)
 
-        ts = self.initial_state(network, keys, obs_size)
-        buffer_state = replay.init(keys["buffer"])
-        first = jax.tree_util.tree_map(jp.asarray, (ts.normalizer_params, ts.policy_params))
-        (ts, env_state, buffer_state, _), _ = jax.lax.scan(
-            prefill_step, (ts, env_state, buffer_state, keys["prefill"]), (), length=self.prefill_actor_steps)
+        def initial_state():
+            """The state before the prefill, and (normaliser, policy) to evaluate there."""
+            ts = self.initial_state(network, keys, obs_size)
+            buffer_state = replay.init(keys["buffer"])
+            first = jax.tree_util.tree_map(jp.asarray, (ts.normalizer_params, ts.policy_params))
+            return ts, env_state, buffer_state, first
+
+        def prefill(ts, env_state, buffer_state):
+            (ts, env_state, buffer_state, _), _ = jax.lax.scan(
+                prefill_step, (ts, env_state, buffer_state, keys["prefill"]), (), length=self.prefill_actor_steps)
+            return ts, env_state, buffer_state
+
+        return env, make_policy, epoch, initial_state, prefill, keys
+
+    def start(self, inputs: CandidateInputs):
+        """(state after the replay prefill, before the first epoch; (normaliser, policy) before the prefill:
+        the step-0 curve point's parameters, where sac.train evaluates first)."""
+        _, _, _, initial_state, prefill, keys = self._parts(inputs)
+        ts, env_state, buffer_state, first = initial_state()
+        ts, env_state, buffer_state = prefill(ts, env_state, buffer_state)
+        return SACState(ts=ts, env_state=env_state, buffer_state=buffer_state, local_key=keys["local"],
+                        epoch=jp.zeros((), jp.int32)), first
+
+    def segment(self, inputs: CandidateInputs, state: SACState, epochs: int = 1):
+        """`epochs` epochs (evaluation intervals) from `state`: (state, ((normaliser, policy) after each
+        epoch, stacked), per-epoch metric means)."""
+        _, _, epoch, _, _, _ = self._parts(inputs)
+        (ts, env_state, buffer_state, local_key), (snapshots, losses) = jax.lax.scan(
+            epoch, (state.ts, state.env_state, state.buffer_state, state.local_key), (), length=epochs)
+        return (SACState(ts=ts, env_state=env_state, buffer_state=buffer_state, local_key=local_key,
+                         epoch=state.epoch + epochs), (snapshots, losses))
+
+    def evaluate(self, inputs: CandidateInputs, params, point: jax.Array, kind: jax.Array):
+        """One evaluation run (segments.evaluation_run) with inference `params` (normaliser, policy)."""
+        env, make_policy, _, _, _, _ = self._parts(inputs)
+        return evaluation_run(env, make_policy, self.hp, inputs.seed, params, point, kind)
+
+    @staticmethod
+    def inference_params(state: SACState):
+        return (state.ts.normalizer_params, state.ts.policy_params)
+
+    @staticmethod
+    def outputs(state: SACState, evaluations: EvaluationRuns, losses) -> SACOutputs:
+        ts = state.ts
+        return SACOutputs(normalizer=ts.normalizer_params, policy=ts.policy_params, alpha=jp.exp(ts.alpha_params),
+                          env_steps=ts.env_steps, gradient_steps=ts.gradient_steps, evaluations=evaluations,
+                          losses=losses)
+
+    def train(self, inputs: CandidateInputs) -> SACOutputs:
+        env, make_policy, epoch, initial_state, prefill, keys = self._parts(inputs)
+        ts, env_state, buffer_state, first = initial_state()
+        ts, env_state, buffer_state = prefill(ts, env_state, buffer_state)
         (ts, _, _, _), (snapshots, losses) = jax.lax.scan(
             epoch, (ts, env_state, buffer_state, keys["local"]), (), length=self.epochs)
 
-        evaluations = evaluation_runs(env, make_policy, hp, inputs.seed, first, snapshots, self.eval_batch)
+        evaluations = evaluation_runs(env, make_policy, self.hp, inputs.seed, first, snapshots, self.eval_batch)
         return SACOutputs(normalizer=ts.normalizer_params, policy=ts.policy_params, alpha=jp.exp(ts.alpha_params),
                           env_steps=ts.env_steps, gradient_steps=ts.gradient_steps, evaluations=evaluations,
                           losses=losses)
