@@ -32,6 +32,12 @@ def register(subparsers) -> None:
     p.add_argument("--trainer", choices=["batched", "local"], default="batched",
                    help="batched (default): a round's same-task candidates (PPO or SAC) train in one compiled "
                         "program; local: one brax training per candidate (the reference path)")
+    p.add_argument("--schedule", default="full",
+                   help="full (default, the paper: every candidate gets the whole budget) or halving (successive "
+                        "halving of each round's candidates; the winner is always trained to the full budget)")
+    p.add_argument("--eta", type=int, default=2, help="successive halving: keep the top 1/eta at each rung")
+    p.add_argument("--rungs", type=int, default=2,
+                   help="successive halving: rungs before the full budget (budget/eta^rungs, ..., budget/eta)")
     p.add_argument("--no-dry-run", action="store_true",
                    help="check reward programs statically only (faster; the trainer still refuses broken code)")
     p.set_defaults(handler=run)
@@ -51,10 +57,12 @@ def spec_from_args(args):
 
     try:
         return RunSpec(task=args.task, method=args.method, rounds=args.rounds, designs=args.designs,
-                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed)
+                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed,
+                       schedule=args.schedule, halving_eta=args.eta, halving_rungs=args.rungs)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise UsageError(f"--{first['loc'][0]}: {first['msg']}") from None
+        flag = {"halving_eta": "eta", "halving_rungs": "rungs"}.get(str(first["loc"][0]), first["loc"][0])
+        raise UsageError(f"--{flag}: {first['msg']}") from None
 
 
 def run(args) -> int:

@@ -99,7 +99,9 @@ class RunTrainer:
         prepared = [self._with_report(j) for j in jobs]
         yield from self.backend.train(run_id, prepared,
                                       lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
-                                                                                                 worker))
+                                                                                                 worker),
+                                      lambda candidate_id, point: self.candidates.curve_point(run_id, candidate_id,
+                                                                                              point))
 
 
 class RunProgress:

@@ -28,6 +28,7 @@ from services.trainer_worker.job import TrainingJob
 from services.trainer_worker.result import CandidateResult
 
 OnStart = Callable[[str, str], None]  # (candidate id, worker id), called when a trainer takes the job
+OnCurve = Callable[[str, dict], None]  # (candidate id, {steps, total_steps, eval_reward, s}) after each segment
 
 # Evaluation summary fields the judges and the analysis read (docs/evaluation.md).
 _JUDGE_FIELDS = ("forward_velocity", "control_energy", "energy_per_metre", "episode_length", "fall_rate",
@@ -57,7 +58,7 @@ def outcome_from_result(result: CandidateResult, artifact_dir: str, attempts: in
             metrics[f"train_{name}"] = float(value)
     return TrainingOutcome(candidate_id=result.candidate_id, ok=True, s=result.s, s_3d=result.s_3d, metrics=metrics,
                            attempts=attempts, artifact_dir=artifact_dir, worker=worker,
-                           program_call=getattr(timing, "call_id", None))
+                           program_call=getattr(timing, "call_id", None), env_steps=result.steps.actual)
 
 
 def outcome_from_pool_result(r) -> TrainingOutcome:
@@ -65,6 +66,11 @@ def outcome_from_pool_result(r) -> TrainingOutcome:
     how the candidate failed: `failed (time limit): ...`, `rejected design: ...`, `failed: ...`."""
     if r.status == "ok" and r.result is not None:
         return outcome_from_result(r.result, r.artifact_dir, r.attempts, r.worker)
+    partial = getattr(r, "partial", None)
+    if r.status == "ok" and partial is not None:  # stopped at a halving rung: S there, not a full-budget S
+        return TrainingOutcome(candidate_id=r.candidate_id, ok=True, s=partial.s, s_3d=partial.s_3d,
+                               metrics={"train_env_steps": float(partial.env_steps)}, attempts=r.attempts,
+                               artifact_dir=r.artifact_dir, worker=r.worker, env_steps=partial.env_steps, partial=True)
     detail = r.error or "no detail"
     error = {"timeout": f"failed (time limit): {detail}",
              "rejected": f"rejected {r.rejected_part or 'input'}: {detail}"}.get(r.status, f"failed: {detail}")
@@ -102,7 +108,8 @@ class WorkerTrainer:
         self._lock = threading.Lock()
         self._run_of: dict[str, str] = {}  # candidate id -> run id, while it trains
 
-    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart) -> Iterator[TrainingOutcome]:
+    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart,
+              on_curve: OnCurve | None = None) -> Iterator[TrainingOutcome]:
         if not jobs:
             return
 
@@ -111,7 +118,12 @@ class WorkerTrainer:
                 self._run_of[candidate_id] = run_id
             on_start(candidate_id, worker)
 
-        results = self._trainer.submit(list(jobs), on_start=started)
+        def progress(event) -> None:  # segmented training: a curve point after every segment
+            if on_curve is not None and getattr(event, "s", None) is not None:
+                on_curve(event.candidate_id, {"steps": event.steps, "total_steps": event.total_steps,
+                                              "eval_reward": event.eval_reward, "s": event.s})
+
+        results = self._trainer.submit(list(jobs), on_start=started, progress=progress)
         try:
             for r in results:
                 with self._lock:
@@ -153,7 +165,8 @@ class InProcessTrainer:
         self._lock = threading.Lock()
         self._status = WorkerStatus(id="local-0", kind=mode)
 
-    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart) -> Iterator[TrainingOutcome]:
+    def train(self, run_id: str, jobs: Sequence[TrainingJob], on_start: OnStart,
+              on_curve: OnCurve | None = None) -> Iterator[TrainingOutcome]:
         if not jobs:
             return
         # Each outcome is handed on as it arrives (the caller stores it before the next), so a trainer that

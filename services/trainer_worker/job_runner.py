@@ -13,7 +13,10 @@ The batched path (docs/training.md, "Trainers"):
 3. the rest are grouped by (task, resolved budget); each group trains in program calls of `width`
    candidates (default: the group's size) with one reward table for the whole group, so every call
    of a group is the same program;
-4. candidates that trained to non-finite values come back `failed` with the reason, the others of
+4. a chunk trains segmented (batched/segmented.py: a checkpoint per segment) when asked, when its
+   jobs have a `stop_at_steps` (a halving rung: they come back `ok` with `partial`, not `result`), or
+   when a candidate has a checkpoint to continue from (a killed run's rerun, a rung's survivor);
+5. candidates that trained to non-finite values come back `failed` with the reason, the others of
    their call `ok`; any other failure of a call (or of the checks themselves) trains that call's
    candidates one by one with train_candidate, each with its own outcome.
 """
@@ -28,7 +31,7 @@ from collections.abc import Callable, Sequence
 
 from services.trainer_worker.errors import CandidateRejected
 from services.trainer_worker.job import TrainingJob
-from services.trainer_worker.pool_result import PoolResult
+from services.trainer_worker.pool_result import PartialTraining, PoolResult
 from services.trainer_worker.trainer_messages import (
     BatchStarted,
     Message,
@@ -51,7 +54,7 @@ def run_request(request: TrainRequest, emit: Emit) -> None:
             train_one(job, emit, request.compilation_cache_dir)
     else:
         run_batched(request.jobs, emit, width=request.width, eval_batch=request.eval_batch,
-                    compilation_cache_dir=request.compilation_cache_dir)
+                    compilation_cache_dir=request.compilation_cache_dir, segmented=request.segmented)
 
 
 def _result(job: TrainingJob, **fields) -> ResultMessage:
@@ -83,7 +86,7 @@ def train_one(job: TrainingJob, emit: Emit, compilation_cache_dir: str | None = 
 
 
 def run_batched(jobs: Sequence[TrainingJob], emit: Emit, *, width: int | None = None, eval_batch: int | None = None,
-                compilation_cache_dir: str | None = None) -> None:
+                compilation_cache_dir: str | None = None, segmented: bool = False) -> None:
     """The batched path of the module docstring."""
     from services.trainer_worker import artifacts, brax_compat, training
     from services.trainer_worker.batched import runner
@@ -126,11 +129,12 @@ def run_batched(jobs: Sequence[TrainingJob], emit: Emit, *, width: int | None = 
                 train_one(p.job, emit, compilation_cache_dir)
             continue
         w = width or len(group)
-        for start in range(0, len(group), w):
-            chunk = group[start:start + w]
+        chunks = [(stop, same[i:i + w]) for stop, same in runner.stops_of(group).items() for i in range(0, len(same), w)]
+        for stop, chunk in chunks:
             emit(BatchStarted(candidate_ids=[p.job.candidate_id for p in chunk], width=w))
             try:
-                results, diverged, timing = runner.train_chunk(chunk, table, w, eval_batch, progress, started)
+                results, diverged, timing = runner.train_any_chunk(chunk, table, w, eval_batch, progress, started,
+                                                                   segmented=segmented, stop_at_steps=stop)
             except Exception:  # a batch-level failure (e.g. out of memory at this width): one by one
                 log.warning("the batched program of %s failed; training its %d candidates one by one:\n%s",
                             task_name, len(chunk), traceback.format_exc())
@@ -141,7 +145,9 @@ def run_batched(jobs: Sequence[TrainingJob], emit: Emit, *, width: int | None = 
                              compiles=timing.compiles or 0, cache_loads=timing.cache_loads or 0,
                              train_time_s=timing.compile_s + timing.run_s))
             for p, result in zip(chunk, results, strict=True):
-                if result is None:
+                if isinstance(result, PartialTraining):  # stopped at its rung; its checkpoint stays
+                    emit(_result(p.job, status="ok", partial=result))
+                elif result is None:
                     why = diverged.get(p.job.candidate_id, "non-finite values")
                     emit(_result(p.job, status="failed",
                                  error=why if why.startswith("training diverged") else f"training diverged: {why}"))

@@ -38,6 +38,7 @@ class TrainRequest(BaseModel):
     width: Annotated[int, Field(ge=1)] | None = None
     eval_batch: Annotated[int, Field(ge=1)] | None = None
     compilation_cache_dir: str | None = None
+    segmented: bool = False  # batched: checkpoint every segment (batched/segmented.py)
     cwd: str | None = None  # relative artifact folders are relative to the caller's working directory
 
 

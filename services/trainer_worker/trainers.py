@@ -79,6 +79,10 @@ class TrainerSettings(BaseModel):
                           "~/.cache/d2c/jax-compilation")
     eval_batch: PositiveInt | None = Field(None, description="batched: evaluation runs done at once (lower it to "
                                                              "bound GPU memory); None: all")
+    segmented: bool = Field(
+        False, description="batched: train epoch by epoch with a checkpoint per candidate after each (a killed run's "
+                           "rerun continues every candidate from its last segment; curve points stream live). "
+                           "Jobs with a halving step target and candidates with a checkpoint train segmented anyway")
     pass_env: tuple[str, ...] = Field(
         (), description="extra environment variable names trainers may see besides the allowlist "
                         "(services.trainer_worker.worker_env); credential-looking names are refused")
@@ -333,7 +337,7 @@ class ProcessTrainer:
             try:
                 process.train(TrainRequest(kind=self.kind, jobs=list(pending.values()), width=s.width,
                                            eval_batch=s.eval_batch, compilation_cache_dir=s.cache_dir(),
-                                           cwd=os.getcwd()))
+                                           segmented=s.segmented, cwd=os.getcwd()))
             except OSError:  # it died between requests: the same as dying while preparing this one
                 death = f"{process.exit_description()}{process.stderr_tail()}"
                 self._end_process()

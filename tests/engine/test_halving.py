@@ -95,3 +95,17 @@ def test_every_method_takes_the_schedule(harness, method):
     engine.run(spec(method=method, designs=4, rewards=2), f"run-{method.value}")
     targets = [j.stop_at_steps for j in trainer.jobs]
     assert TOTAL // 4 in targets and None in targets, method
+
+
+def test_d2c_run_flags_and_bad_values_name_the_flag():
+    import argparse
+
+    from cli.run import UsageError, spec_from_args
+
+    base = dict(task="ant", method="d2c", rounds=1, designs=4, rewards=4, budget="smoke", llm="offline", seed=0)
+    spec_ = spec_from_args(argparse.Namespace(**base, schedule="halving", eta=3, rungs=1))
+    assert (spec_.schedule, spec_.halving_eta, spec_.halving_rungs) == ("halving", 3, 1)
+    with pytest.raises(UsageError, match="--schedule"):
+        spec_from_args(argparse.Namespace(**base, schedule="quarter", eta=2, rungs=2))
+    with pytest.raises(UsageError, match="--eta: .*greater than or equal to 2"):
+        spec_from_args(argparse.Namespace(**base, schedule="halving", eta=1, rungs=2))

@@ -325,6 +325,18 @@ class RoundSteps:
             if len(alive) <= 1:
                 break
             outcomes = self._train_rung(k, j, target, alive)
+            # A trainer that cannot stop early (the local one, brax's ppo.train) trained to the full budget:
+            # that candidate is done, with a full-budget S, and is not ranked against rung scores.
+            for c in alive:
+                o = outcomes[c.candidate_id]
+                if o.ok and not o.partial:
+                    record = with_outcome(c, o)
+                    if self.stored(step_keys.train(k, c.candidate_id)) is None:
+                        self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
+                    finished[c.candidate_id] = record
+            alive = [c for c in alive if c.candidate_id not in finished]
+            if not alive:
+                break
             ok = sorted((c for c in alive if outcomes[c.candidate_id].ok and outcomes[c.candidate_id].s is not None),
                         key=lambda c: (-(outcomes[c.candidate_id].s or 0.0), c.candidate_id))
             keep = {c.candidate_id for c in ok[:max(1, -(-len(alive) // eta))]}
@@ -334,7 +346,8 @@ class RoundSteps:
                 o = outcomes[c.candidate_id]
                 record = with_outcome(c, o).model_copy(update={"s": None, "s_3d": None, "stopped_rung": j,
                                                                "s_rung": o.s if o.ok else None})
-                self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
+                if self.stored(step_keys.train(k, c.candidate_id)) is None:  # resumed: decided and stored before
+                    self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
                 finished[c.candidate_id] = record
                 self.progress("candidate", {"round": k, "candidate_id": c.candidate_id, "s": None,
                                             "s_rung": record.s_rung, "rung": j, "state": record.state.value})

@@ -52,6 +52,13 @@ class CandidateStore:
             add_event(session, run_id, "dispatch", {"candidate_id": candidate_id, "worker": worker})
             touch(session, run_id)
 
+    def curve_point(self, run_id: str, candidate_id: str, point: dict) -> None:
+        """A training candidate's learning-curve point (segmented training, after each segment), as a `curve`
+        event of the run's stream: {candidate_id, steps, total_steps, eval_reward, s}."""
+        with self.db.write() as session:
+            add_event(session, run_id, "curve", {"candidate_id": candidate_id, **point})
+            touch(session, run_id)
+
     def states(self, run_id: str) -> dict[str, CandidateState]:
         with self.db.read() as session:
             rows = session.execute(sa.select(Candidate.id, Candidate.state).where(Candidate.run_id == run_id)).all()

@@ -390,11 +390,32 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
     return results, diverged, timing
 
 
+def stops_of(group: Sequence[PreparedJob]) -> dict[int | None, list[PreparedJob]]:
+    """A group's jobs by their `stop_at_steps` (halving rungs train separately from full-budget jobs)."""
+    out: dict[int | None, list[PreparedJob]] = {}
+    for p in group:
+        out.setdefault(p.job.stop_at_steps, []).append(p)
+    return out
+
+
+def train_any_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, eval_batch: int | None = None,
+                    progress: training.ProgressFn | None = None, started: float | None = None, *,
+                    segmented: bool = False, stop_at_steps: int | None = None):
+    """train_chunk, or its segmented form (segmented.py) when asked, for a step target (a halving rung), or
+    when a candidate of the chunk has a checkpoint to continue from."""
+    from services.trainer_worker.batched import segmented as seg
+    from services.trainer_worker.batched.segments import saved_segments
+
+    if segmented or stop_at_steps is not None or any(saved_segments(p.job.artifact_dir) for p in chunk):
+        return seg.train_chunk_segmented(chunk, table, width, eval_batch, progress, started,
+                                         stop_at_steps=stop_at_steps)
+    return train_chunk(chunk, table, width, eval_batch, progress, started)
+
+
 def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
               width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
               compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
-              replay_limit_bytes: int | None = None, segmented: bool = False,
-              stop_at_epoch: int | None = None) -> BatchRun:
+              replay_limit_bytes: int | None = None, segmented: bool = False) -> BatchRun:
     """train_batch, also returning each program call's timing."""
     started = time.perf_counter()
     if width is not None and width < 1:
@@ -421,18 +442,14 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
     for (task_name, _), group in groups.items():
         table = reward_table(get_task(task_name), group, reward_sources)
         w = width or len(group)
-        for start in range(0, len(group), w):
-            chunk = group[start:start + w]
-            if segmented or stop_at_epoch is not None:
-                from services.trainer_worker.batched.segmented import train_chunk_segmented
-
-                results, failed, timing = train_chunk_segmented(chunk, table, w, eval_batch, progress, started,
-                                                                stop_at_epoch=stop_at_epoch)
-            else:
-                results, failed, timing = train_chunk(chunk, table, w, eval_batch, progress, started)
-            calls.append(timing)
-            diverged.update(failed)
-            by_id.update({p.job.candidate_id: r for p, r in zip(chunk, results, strict=True)})
+        for stop, same_stop in stops_of(group).items():
+            for start in range(0, len(same_stop), w):
+                chunk = same_stop[start:start + w]
+                results, failed, timing = train_any_chunk(chunk, table, w, eval_batch, progress, started,
+                                                          segmented=segmented, stop_at_steps=stop)
+                calls.append(timing)
+                diverged.update(failed)
+                by_id.update({p.job.candidate_id: r for p, r in zip(chunk, results, strict=True)})
     ordered = [by_id[j.candidate_id] for j in jobs]
     if diverged:
         raise TrainingDiverged(diverged, ordered, calls)
@@ -442,8 +459,7 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
 def train_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None = None, *,
                 width: int | None = None, reward_sources: Sequence[str] | None = None, resume: bool = True,
                 compilation_cache_dir: str | os.PathLike | None = None, eval_batch: int | None = None,
-                replay_limit_bytes: int | None = None, segmented: bool = False,
-                stop_at_epoch: int | None = None) -> list[CandidateResult]:
+                replay_limit_bytes: int | None = None, segmented: bool = False) -> list[CandidateResult]:
     """Train and evaluate `jobs` (same-task jobs with the same budget train together, PPO or SAC); results in
     job order.
 
@@ -457,10 +473,9 @@ def train_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | Non
     TrainingDiverged (the others written, their results attached) when some candidates trained to
     non-finite values. `segmented`: train epoch by epoch with a checkpoint per candidate after each
     (segmented.py; a killed call's rerun continues from the last one, same results bit for bit).
-    `stop_at_epoch`: segmented, but only that many epochs (a halving rung): candidates stopped short
-    come back as segmented.PartialResult and keep their checkpoints for a later call to continue.
+    A job with `stop_at_steps` (a halving rung) trains segmented to that point and comes back as a
+    PartialTraining; its checkpoints stay, and the same job without it continues from them.
     """
     return run_batch(jobs, progress, width=width, reward_sources=reward_sources, resume=resume,
                      compilation_cache_dir=compilation_cache_dir, eval_batch=eval_batch,
-                     replay_limit_bytes=replay_limit_bytes, segmented=segmented,
-                     stop_at_epoch=stop_at_epoch).results
+                     replay_limit_bytes=replay_limit_bytes, segmented=segmented).results

@@ -15,6 +15,9 @@ from s, never from zero; the results equal an uninterrupted run's bit for bit (t
 on the same values). `stop_at_epoch` trains only that far (successive halving's rungs): the
 candidates' partial results are returned (not written as result.json) and their checkpoints stay,
 so a later call continues them.
+
+Memory: each segment's state travels to the host (device_get) for its checkpoint, SAC's replay
+buffers included (11 MB per walker2d candidate at the paper's budget).
 """
 
 from __future__ import annotations
@@ -30,12 +33,19 @@ import jax
 import jax.numpy as jp
 import numpy as np
 
-from services.trainer_worker import artifacts, training
+from services.trainer_worker import evaluation, training
 from services.trainer_worker.batched import segments
 from services.trainer_worker.batched.candidate_env import template_env
 from services.trainer_worker.batched.compile_count import CompileCounter
 from services.trainer_worker.batched.evaluate import EvaluationRuns
-from services.trainer_worker.batched.results import BatchTiming, PreparedJob, env_steps, write_inputs, write_result
+from services.trainer_worker.batched.results import (
+    BatchTiming,
+    PreparedJob,
+    env_steps,
+    episode_batch,
+    write_inputs,
+    write_result,
+)
 from services.trainer_worker.batched.reward_dispatch import RewardTable
 from services.trainer_worker.batched.runner import (
     ProgramKey,
@@ -46,6 +56,7 @@ from services.trainer_worker.batched.runner import (
 )
 from services.trainer_worker.batched.stacking import take
 from services.trainer_worker.hyperparams import Hyperparams
+from services.trainer_worker.pool_result import PartialTraining
 from services.trainer_worker.result import CandidateResult
 from shared.envs.codesign_env import SCORE_2D
 
@@ -174,24 +185,13 @@ def _evaluation_runs(runs: Sequence[Any]) -> EvaluationRuns:
                           first_qpos=qpos, first_counted=counted)
 
 
-@dataclass
-class PartialResult:
-    """A candidate stopped at a rung: its env steps, the epoch it stopped at and S there (the final
-    stochastic run's S of the protocol, from the rung's parameters), and its curve so far."""
-
-    candidate_id: str
-    epoch: int
-    env_steps: int
-    s: float
-    curve: list[dict]
-
-
 def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, width: int,
                           eval_batch: int | None = None, progress: training.ProgressFn | None = None,
-                          started: float | None = None, *, stop_at_epoch: int | None = None,
+                          started: float | None = None, *, stop_at_steps: int | None = None,
                           after_segment=None):
     """runner.train_chunk in segments (module docstring). Returns (results in chunk order: CandidateResult,
-    PartialResult when stopped at `stop_at_epoch` < the budget's epochs, None where diverged;
+    PartialTraining when stopped at `stop_at_steps` (rounded up to the next evaluation boundary) short of the
+    budget, None where diverged;
     {candidate_id: why diverged}; the call's timing). `after_segment(epoch)` is called after each
     segment's checkpoints are written (tests use it to simulate a crash)."""
     started = time.perf_counter() if started is None else started
@@ -206,8 +206,8 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
         programs, compile_s = segment_programs(task.name, hp, table, inputs, eval_batch)
         program = programs.program
         epochs = program.epochs
-        target = epochs if stop_at_epoch is None else max(0, min(int(stop_at_epoch), epochs))
         curve_steps = program.curve_steps()
+        target = stop_epoch(curve_steps, stop_at_steps)
         pad = width - len(chunk)
         run_s = 0.0
 
@@ -270,11 +270,11 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
             results.append(None)
             continue
         if target < epochs:
-            s_rung = float(np.mean(evaluations.sums[SCORE_2D][-2]))
+            summary = evaluation.summarize(episode_batch(evaluations, len(c.curve), False, hp.episode_length))
             curve = [{"steps": curve_steps[j], "eval_reward": _point(r)[0], "s": _point(r)[1]}
                      for j, r in enumerate(c.curve)]
-            results.append(PartialResult(candidate_id=p.job.candidate_id, epoch=target,
-                                         env_steps=env_steps(_counter(program, c.state)), s=s_rung, curve=curve))
+            results.append(PartialTraining(epoch=target, env_steps=env_steps(_counter(program, c.state)),
+                                           s=summary.s, s_3d=summary.s_3d, curve=curve))
             continue
         _emit(progress, p, "writing", hp.expected_env_steps(), started)
         result = write_result(p, out, curve_steps=curve_steps[:len(c.curve)],
@@ -286,8 +286,16 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
     return results, diverged, timing
 
 
+def stop_epoch(curve_steps: Sequence[int], stop_at_steps: int | None) -> int:
+    """Epochs to train for a step target: the first evaluation boundary at or past it (all epochs for None)."""
+    epochs = len(curve_steps) - 1
+    if stop_at_steps is None:
+        return epochs
+    return next((e for e in range(1, epochs + 1) if curve_steps[e] >= stop_at_steps), epochs)
+
+
 def _counter(program, state):
     return state.ts["env_steps"] if isinstance(state.ts, dict) else state.ts.env_steps
 
 
-__all__ = ["CandidateResult", "PartialResult", "SegmentPrograms", "segment_programs", "train_chunk_segmented"]
+__all__ = ["CandidateResult", "PartialTraining", "SegmentPrograms", "segment_programs", "train_chunk_segmented"]
