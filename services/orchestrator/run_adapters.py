@@ -116,3 +116,5 @@ class RunProgress:
         elif event == "training":
             self.context.round = data["round"]
             self.runs.set_phase(self.context.run_id, data["round"], RoundPhase.TRAINING)
+        elif event == "rung":  # successive halving: who continues past a rung
+            self.runs.event(self.context.run_id, "rung", data)

@@ -58,6 +58,13 @@ class FormulaTrainer:
                 yield TrainingOutcome(candidate_id=job.candidate_id, ok=False, error="diverged")
                 continue
             s = formula_score(job.params, job.reward_source)
+            total = job.hyperparams().num_timesteps
+            if job.stop_at_steps is not None and job.stop_at_steps < total:  # a halving rung: S so far
+                with self._lock:
+                    self.finished.append(job.candidate_id)
+                yield TrainingOutcome(candidate_id=job.candidate_id, ok=True, s=s * job.stop_at_steps / total,
+                                      env_steps=job.stop_at_steps, partial=True, artifact_dir=job.artifact_dir)
+                continue
             write_artifacts(job.artifact_dir, job.candidate_id, s)
             with self._lock:
                 self.finished.append(job.candidate_id)

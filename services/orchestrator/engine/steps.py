@@ -344,8 +344,12 @@ class RoundSteps:
                 if c.candidate_id in keep:
                     continue
                 o = outcomes[c.candidate_id]
+                # The rung's figures also go into metrics, which the database and the API show as they are.
+                metrics = {**o.metrics, "halving_stopped_rung": float(j),
+                           **({"halving_s_rung": o.s} if o.ok and o.s is not None else {}),
+                           **({"train_env_steps": float(o.env_steps)} if o.env_steps is not None else {})}
                 record = with_outcome(c, o).model_copy(update={"s": None, "s_3d": None, "stopped_rung": j,
-                                                               "s_rung": o.s if o.ok else None})
+                                                               "s_rung": o.s if o.ok else None, "metrics": metrics})
                 if self.stored(step_keys.train(k, c.candidate_id)) is None:  # resumed: decided and stored before
                     self.store_step(step_keys.train(k, c.candidate_id), record.model_dump(mode="json"))
                 finished[c.candidate_id] = record
