@@ -126,10 +126,10 @@ def main(argv=None) -> int:
     for seed in [int(s) for s in args.seeds.split(",")]:
         with tempfile.TemporaryDirectory(prefix="d2c-halving-") as tmp:
             root = Path(tmp)
-            jobs = lambda prefix: br._round_jobs(task, args.candidates, args.rewards, overrides,  # noqa: E731
-                                                 root / prefix, prefix="c", seed0=seed * 100)
-            full = full_round(jobs("full"), args.candidates, args.eval_batch, cache_dir)
-            halving = halving_round(jobs("halving"), args.candidates, args.eta, args.rungs, args.eval_batch, cache_dir)
+            full_jobs, halving_jobs = (br._round_jobs(task, args.candidates, args.rewards, overrides, root / prefix,
+                                                      prefix="c", seed0=seed * 100) for prefix in ("full", "halving"))
+            full = full_round(full_jobs, args.candidates, args.eval_batch, cache_dir)
+            halving = halving_round(halving_jobs, args.candidates, args.eta, args.rungs, args.eval_batch, cache_dir)
         out["seeds"].append({
             "seed": seed, "full": full, "halving": halving,
             "env_steps_ratio": full["env_steps"] / halving["env_steps"],

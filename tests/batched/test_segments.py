@@ -3,8 +3,8 @@ state checkpointed after each, it equals the one-shot program bit for bit (PPO a
 segments resumes from the last checkpoint with the uninterrupted result; a step target (a halving rung)
 stops early, keeps the checkpoint, and the continued job equals a straight run.
 
-The one-shot reference evaluates one run at a time (eval_batch=1), as the segment programs do; each
-program is compiled once per session (session fixtures)."""
+The one-shot reference is the same executables with every epoch in one segment call (the epoch count is
+a runtime input of the segment program); each program set is compiled once per session."""
 
 from __future__ import annotations
 
@@ -32,15 +32,25 @@ def _jobs(job_factory, task, root, seeds=(0, 1), rewards=("stock", "paper"), ove
     return job_factory(task, root, designs, list(seeds), list(rewards), overrides=overrides)
 
 
+def _in_one_call(jobs):
+    """The jobs trained by the same executables with every epoch in one segment call (the one-shot run)."""
+    prepared, rejected = check_batch(jobs)
+    assert not rejected
+    table = reward_table(get_task(jobs[0].task), prepared)
+    results, diverged, timing = train_chunk_segmented(prepared, table, len(jobs), 1, epochs_per_call=10**6)
+    assert not diverged
+    return results, timing
+
+
 @pytest.fixture(scope="session")
 def ppo_pair(tmp_path_factory, job_factory, jax_cache_dir):
-    """Two ant candidates, one-shot (eval_batch=1) and segmented, and the segmented run's progress events."""
+    """Two ant candidates trained epoch by epoch (a checkpoint each) and in one call, and the progress events."""
     root = tmp_path_factory.mktemp("seg-ppo")
-    one = run_batch(_jobs(job_factory, "ant", root / "one"), eval_batch=1, compilation_cache_dir=jax_cache_dir)
     events = []
     seg = run_batch(_jobs(job_factory, "ant", root / "seg"), eval_batch=1, segmented=True,
                     compilation_cache_dir=jax_cache_dir, progress=events.append)
-    return {"root": root, "one": one, "seg": seg, "events": events}
+    one, one_timing = _in_one_call(_jobs(job_factory, "ant", root / "one"))
+    return {"root": root, "one": one, "one_timing": one_timing, "seg": seg, "events": events}
 
 
 def _same(a, b, dir_a, dir_b):
@@ -54,13 +64,14 @@ def _same(a, b, dir_a, dir_b):
 
 
 def test_ppo_segment_wise_equals_one_shot_bit_for_bit(ppo_pair):
-    for a, b in zip(ppo_pair["one"].results, ppo_pair["seg"].results, strict=True):
+    for a, b in zip(ppo_pair["one"], ppo_pair["seg"].results, strict=True):
         _same(a, b, ppo_pair["root"] / "one" / a.candidate_id,
               ppo_pair["root"] / "seg" / b.candidate_id)
         assert b.steps.actual == 2048
     # One compiled set (start, segment, evaluate) for the whole call; no checkpoint left once result.json is there.
     call = ppo_pair["seg"].calls[0]
     assert call.compiles + call.cache_loads == 3 and len(call.fingerprint) == 64
+    assert ppo_pair["one_timing"].compile_s == 0.0 and ppo_pair["one_timing"].fingerprint == call.fingerprint
     assert all(segments.saved_segments(ppo_pair["root"] / "seg" / r.candidate_id) == [] for r in ppo_pair["seg"].results)
 
 
@@ -117,11 +128,11 @@ def test_a_step_target_stops_early_and_the_continued_job_equals_a_straight_run(p
 
 
 def test_sac_segment_wise_equals_one_shot_bit_for_bit(tmp_path, job_factory, jax_cache_dir):
-    one = run_batch(_jobs(job_factory, "hopper", tmp_path / "one", overrides=SAC_TINY), eval_batch=1,
-                    compilation_cache_dir=jax_cache_dir)
     seg = run_batch(_jobs(job_factory, "hopper", tmp_path / "seg", overrides=SAC_TINY), eval_batch=1,
                     segmented=True, compilation_cache_dir=jax_cache_dir)
-    for a, b in zip(one.results, seg.results, strict=True):
+    one, _ = _in_one_call(_jobs(job_factory, "hopper", tmp_path / "one", overrides=SAC_TINY))
+    for a, b in zip(one, seg.results, strict=True):
         _same(a, b, tmp_path / "one" / a.candidate_id, tmp_path / "seg" / b.candidate_id)
         assert b.steps.actual == b.steps.expected == 1024
+    assert seg.calls[0].compiles + seg.calls[0].cache_loads == 3
     assert SEGMENT_PROGRAM_NAMES["sac"][1] == "batched_sac_segment"

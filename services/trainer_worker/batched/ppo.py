@@ -28,10 +28,11 @@ import jax.numpy as jp
 import optax
 
 from services.trainer_worker import brax_compat
+from services.trainer_worker.batched import segments
 from services.trainer_worker.batched.candidate_env import candidate_env
 from services.trainer_worker.batched.evaluate import EvaluationRuns, evaluation_program, evaluation_runs
-from services.trainer_worker.batched.segments import evaluation_run
 from services.trainer_worker.batched.reward_dispatch import RewardTable
+from services.trainer_worker.batched.segments import evaluation_run
 from services.trainer_worker.hyperparams import PPOHyperparams
 from shared.envs.codesign_env import CoDesignEnv
 
@@ -238,13 +239,14 @@ class PPOProgram:
         state = self._parts(inputs)[3]()
         return state, jax.tree_util.tree_map(jp.asarray, self.inference_params(state))
 
-    def segment(self, inputs: CandidateInputs, state: PPOState, epochs: int = 1):
-        """`epochs` epochs (evaluation intervals) from `state`: (state, ((normaliser, policy) after each
-        epoch, stacked), per-epoch loss means). K calls of `epochs` = E/K equal one call of E."""
+    def segment(self, inputs: CandidateInputs, state: PPOState, epochs: jax.Array):
+        """`epochs` (traced: one executable for any count) epochs from `state`: (state, (snapshots, losses)), the
+        (normaliser, policy) after each epoch and the per-epoch loss means in rows state.epoch ... of fixed
+        (self.epochs, ...) buffers. K calls of one epoch equal one call of K, bit for bit."""
         _, _, epoch, _ = self._parts(inputs)
-        (ts, env_state, local_key), (snapshots, losses) = jax.lax.scan(
-            epoch, (state.ts, state.env_state, state.local_key), (), length=epochs)
-        return PPOState(ts=ts, env_state=env_state, local_key=local_key, epoch=state.epoch + epochs), (snapshots, losses)
+        (ts, env_state, local_key), outs = segments.epoch_loop(
+            epoch, (state.ts, state.env_state, state.local_key), state.epoch, epochs, self.epochs)
+        return PPOState(ts=ts, env_state=env_state, local_key=local_key, epoch=state.epoch + epochs), outs
 
     def evaluate(self, inputs: CandidateInputs, params, point: jax.Array, kind: jax.Array):
         """One evaluation run of the protocol with inference `params` (normaliser, policy): `kind` 0 = curve

@@ -42,6 +42,7 @@ import jax.numpy as jp
 import optax
 
 from services.trainer_worker import brax_compat, policy_io
+from services.trainer_worker.batched import segments
 from services.trainer_worker.batched.candidate_env import candidate_env
 from services.trainer_worker.batched.evaluate import EvaluationRuns, evaluation_runs
 from services.trainer_worker.batched.ppo import CandidateInputs
@@ -325,14 +326,14 @@ class SACProgram:
         return SACState(ts=ts, env_state=env_state, buffer_state=buffer_state, local_key=keys["local"],
                         epoch=jp.zeros((), jp.int32)), first
 
-    def segment(self, inputs: CandidateInputs, state: SACState, epochs: int = 1):
-        """`epochs` epochs (evaluation intervals) from `state`: (state, ((normaliser, policy) after each
-        epoch, stacked), per-epoch metric means)."""
+    def segment(self, inputs: CandidateInputs, state: SACState, epochs: jax.Array):
+        """`epochs` (traced: one executable for any count) epochs from `state`: (state, (snapshots, metrics)) in
+        rows state.epoch ... of fixed (self.epochs, ...) buffers (segments.epoch_loop)."""
         _, _, epoch, _, _, _ = self._parts(inputs)
-        (ts, env_state, buffer_state, local_key), (snapshots, losses) = jax.lax.scan(
-            epoch, (state.ts, state.env_state, state.buffer_state, state.local_key), (), length=epochs)
+        (ts, env_state, buffer_state, local_key), outs = segments.epoch_loop(
+            epoch, (state.ts, state.env_state, state.buffer_state, state.local_key), state.epoch, epochs, self.epochs)
         return (SACState(ts=ts, env_state=env_state, buffer_state=buffer_state, local_key=local_key,
-                         epoch=state.epoch + epochs), (snapshots, losses))
+                         epoch=state.epoch + epochs), outs)
 
     def evaluate(self, inputs: CandidateInputs, params, point: jax.Array, kind: jax.Array):
         """One evaluation run (segments.evaluation_run) with inference `params` (normaliser, policy)."""

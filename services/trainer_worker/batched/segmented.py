@@ -54,7 +54,6 @@ from services.trainer_worker.batched.runner import (
     fingerprint,
     make_program,
 )
-from services.trainer_worker.batched.stacking import take
 from services.trainer_worker.hyperparams import Hyperparams
 from services.trainer_worker.pool_result import PartialTraining
 from services.trainer_worker.result import CandidateResult
@@ -104,16 +103,16 @@ def segment_programs(task_name: str, hp: Hyperparams, table: RewardTable, inputs
     def start(inputs):
         return jax.vmap(program.start)(inputs)
 
-    def segment(inputs, state):
-        return jax.vmap(program.segment)(inputs, state)
+    def segment(inputs, state, epochs):
+        return jax.vmap(program.segment, in_axes=(0, 0, None))(inputs, state, epochs)
 
     def evaluate(inputs, params, point, kind):
         return jax.vmap(program.evaluate, in_axes=(0, 0, None, None))(inputs, params, point, kind)
 
     start.__name__, segment.__name__, evaluate.__name__ = start_name, segment_name, evaluate_name
     state_shape = jax.eval_shape(start, inputs)
-    scalar = jax.ShapeDtypeStruct((), jp.int32)
-    lowered = [jax.jit(start).lower(inputs), jax.jit(segment).lower(inputs, state_shape[0]),
+    scalar = jax.ShapeDtypeStruct((), jp.int32)  # segment's epoch count and evaluate's point and kind
+    lowered = [jax.jit(start).lower(inputs), jax.jit(segment).lower(inputs, state_shape[0], scalar),
                jax.jit(evaluate).lower(inputs, state_shape[1], scalar, scalar)]
     executables = [lo.compile() for lo in lowered]
     unbatched = lambda tree: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)  # noqa: E731
@@ -131,10 +130,6 @@ def segment_programs(task_name: str, hp: Hyperparams, table: RewardTable, inputs
 
 def _slice(tree, i: int):
     return jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)
-
-
-def _first(tree):
-    return jax.tree_util.tree_map(lambda x: x[0], tree)
 
 
 def _stack(trees: Sequence[Any]):
@@ -188,12 +183,15 @@ def _evaluation_runs(runs: Sequence[Any]) -> EvaluationRuns:
 def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, width: int,
                           eval_batch: int | None = None, progress: training.ProgressFn | None = None,
                           started: float | None = None, *, stop_at_steps: int | None = None,
-                          after_segment=None):
+                          after_segment=None, epochs_per_call: int = 1):
     """runner.train_chunk in segments (module docstring). Returns (results in chunk order: CandidateResult,
     PartialTraining when stopped at `stop_at_steps` (rounded up to the next evaluation boundary) short of the
     budget, None where diverged;
     {candidate_id: why diverged}; the call's timing). `after_segment(epoch)` is called after each
-    segment's checkpoints are written (tests use it to simulate a crash)."""
+    segment's checkpoints are written (tests use it to simulate a crash). `epochs_per_call`: epochs per
+    call of the segment program (1: a checkpoint and a curve point after every epoch; the budget's epoch
+    count: the whole training in one call, the one-shot reference of tests/batched/test_segments.py —
+    the same executable either way, so the same results bit for bit)."""
     started = time.perf_counter() if started is None else started
     chunk = list(chunk)
     task, hp = chunk[0].task, chunk[0].hp
@@ -235,17 +233,23 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
             point0 = evaluate(first, 0, segments.KIND_CURVE)
             carried = [Carried(state=_slice(state, i), curve=[_slice(point0, i)], losses=[]) for i in range(len(chunk))]
         state = _stack([c.state for c in carried] + [carried[0].state] * pad)
-        for epoch in range(done, target):
-            state, (_, losses) = run(programs.segment, inputs, state)
-            params = program.inference_params(state)
-            point = evaluate(params, epoch + 1, segments.KIND_CURVE)
+        epoch = done
+        while epoch < target:
+            n = min(epochs_per_call, target - epoch)
+            state, (snapshots, losses) = run(programs.segment, inputs, state, jp.int32(n))
+            for e in range(epoch, epoch + n):
+                point = evaluate(jax.tree_util.tree_map(lambda x, e=e: x[:, e], snapshots), e + 1, segments.KIND_CURVE)
+                for i, p in enumerate(chunk):
+                    c = carried[i]
+                    c.curve = [*c.curve, _slice(point, i)]
+                    c.losses = [*c.losses, jax.tree_util.tree_map(lambda x, e=e: x[e], _slice(losses, i))]
+                    _emit(progress, p, "training", curve_steps[e + 1], started, _point(c.curve[-1]))
+            epoch += n
             for i, p in enumerate(chunk):
-                c = carried[i]
-                c.state, c.curve, c.losses = _slice(state, i), [*c.curve, _slice(point, i)], [*c.losses, _first(_slice(losses, i))]
-                segments.write_checkpoint(p.job.artifact_dir, epoch + 1, p.fingerprint, _tree_of(c))
-                _emit(progress, p, "training", curve_steps[epoch + 1], started, _point(c.curve[-1]))
+                carried[i].state = _slice(state, i)
+                segments.write_checkpoint(p.job.artifact_dir, epoch, p.fingerprint, _tree_of(carried[i]))
             if after_segment is not None:
-                after_segment(epoch + 1)
+                after_segment(epoch)
             state = jax.tree_util.tree_map(jp.asarray, state)
         params = program.inference_params(jax.tree_util.tree_map(jp.asarray, state))
         stochastic = evaluate(params, 0, segments.KIND_STOCHASTIC)

@@ -34,6 +34,26 @@ CHECKPOINT_FORMAT = 1
 KEEP_CHECKPOINTS = 2  # the last two segments: after a crash mid-writing, a chunk's candidates differ by <= 1
 
 
+def epoch_loop(epoch, carry, first_epoch: jax.Array, epochs: jax.Array, total_epochs: int):
+    """`epochs` (traced) calls of `epoch(carry, None) -> (carry, out)` from `carry`, as one while loop, with the
+    outputs written to row first_epoch + i of fixed (total_epochs, ...) buffers (zeros elsewhere).
+
+    The trip count is a runtime input, so one executable runs any number of epochs: K calls of one epoch
+    and one call of K epochs execute the same loop body on the same values, bit for bit (XLA cannot
+    unroll or specialise a loop whose length it does not know)."""
+    shapes = jax.eval_shape(lambda c: epoch(c, None)[1], carry)
+    buffers = jax.tree_util.tree_map(lambda s: jp.zeros((total_epochs, *s.shape), s.dtype), shapes)
+
+    def body(i, value):
+        carry, buffers = value
+        carry, out = epoch(carry, None)
+        buffers = jax.tree_util.tree_map(
+            lambda b, o: jax.lax.dynamic_update_index_in_dim(b, o, first_epoch + i, 0), buffers, out)
+        return carry, buffers
+
+    return jax.lax.fori_loop(0, epochs, body, (carry, buffers))
+
+
 def evaluation_run(env, make_policy, hp, seed: jax.Array, params, point: jax.Array, kind: jax.Array):
     """One run of the evaluation protocol (evaluate.evaluation_program) as the one-shot programs do it in
     evaluate.evaluation_runs: curve point `point` with key KEY_CURVE/point (stochastic), or the final
