@@ -116,7 +116,7 @@ def segment_programs(task_name: str, hp: Hyperparams, table: RewardTable, inputs
                jax.jit(evaluate).lower(inputs, state_shape[1], scalar, scalar)]
     executables = [lo.compile() for lo in lowered]
     unbatched = lambda tree: jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)  # noqa: E731
-    # segment's outputs: (state, (snapshots, losses)), each of the latter with a leading epoch axis of 1.
+    # segment's outputs: (state, (snapshots, losses)), the latter two (width, epochs, ...) buffers.
     loss_shape = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape[2:], x.dtype), lowered[1].out_info[1][1])
     compile_s = time.perf_counter() - begun
     combined = hashlib.sha256("".join(fingerprint(lo) for lo in lowered).encode()).hexdigest()
@@ -169,8 +169,10 @@ def _emit(progress, p: PreparedJob, phase: str, steps: int, started: float, poin
 
 
 def _point(run) -> tuple[float, float]:
+    """(evaluation reward, S) of one curve run, averaged in float64 as results.write_result averages them."""
     sums = run[0]
-    return float(np.mean(sums["reward"])), float(np.mean(sums[SCORE_2D]))
+    return (float(np.asarray(sums["reward"], np.float64).mean()),
+            float(np.asarray(sums[SCORE_2D], np.float64).mean()))
 
 
 def _evaluation_runs(runs: Sequence[Any]) -> EvaluationRuns:
