@@ -109,7 +109,9 @@ class RunTrainer:
         outcomes = self.backend.train(run_id, prepared,
                                       lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
                                                                                                  worker),
-                                      progress=self.progress)
+                                      progress=self.progress,
+                                      on_curve=lambda candidate_id, point: self.candidates.curve_point(
+                                          run_id, candidate_id, point))
         try:
             for outcome in outcomes:
                 yield outcome
@@ -163,3 +165,5 @@ class RunProgress:
         elif event == "training":
             self.context.round = data["round"]
             self.runs.set_phase(self.context.run_id, data["round"], RoundPhase.TRAINING)
+        elif event == "rung":  # successive halving: who continues past a rung
+            self.runs.event(self.context.run_id, "rung", data)

@@ -46,6 +46,10 @@ class TrainingJob(BaseModel):
     # "off", or a profile name. Off unless asked for, so a bare job trains as before; every run's jobs carry
     # the run's profile (RunSpec.robustness, "default" unless the run says otherwise).
     robustness: str = OFF_PROFILE
+    # Successive halving: train only until this many env steps (rounded up to the next evaluation
+    # boundary), keep the training state's checkpoint and report S there; a later job without it (same
+    # fingerprint) continues from the checkpoint to the full budget. None: the full budget.
+    stop_at_steps: Annotated[int, Field(ge=1)] | None = None
 
     @field_validator("params")
     @classmethod
@@ -92,7 +96,8 @@ class TrainingJob(BaseModel):
         return resolve(self.task, self.budget)
 
     def fingerprint(self) -> str:
-        """sha256 of everything that determines the result (not the id, folder or timeout)."""
+        """sha256 of everything that determines the result (not the id, folder, timeout or stop_at_steps: a job
+        stopped early and continued trains to the same result as one trained straight through)."""
         payload = {
             "task": self.task,
             "params": self.params,

@@ -27,6 +27,9 @@ class ProgressEvent(BaseModel):
     elapsed_s: float
     steps_per_second: float | None = None
     cache_hit: bool | None = None
+    # The curve point at `steps` (segmented training: after every segment): evaluation reward and S.
+    eval_reward: float | None = None
+    s: float | None = None
 
     @property
     def eta_s(self) -> float | None:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -52,6 +52,13 @@ class RunSpec(BaseModel):
                                                        "(argmax S_p10) or pareto (over S, robustness, efficiency)")
     robustness: str = Field("default", description="the perturbation profile of the robustness evaluation "
                                                    "(shared/robustness.py): default, off or a profile name")
+    schedule: Literal["full", "halving"] = Field(
+        "full", description="training schedule of a round's candidates: full (the paper: every candidate gets the "
+                            "whole budget) or halving (successive halving: all to budget/eta^rungs, the top 1/eta "
+                            "continue, ...; the round's winner always reaches the full budget)")
+    halving_eta: Annotated[int, Field(ge=2, le=8, description="successive halving: keep the top 1/eta per rung")] = 2
+    halving_rungs: Annotated[int, Field(ge=1, le=6, description="successive halving: rungs before the full "
+                                                                "budget (budget/eta^rungs ... budget/eta)")] = 2
 
     @field_validator("task")
     @classmethod
