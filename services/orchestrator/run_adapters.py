@@ -4,7 +4,8 @@
 - `RecordingRewardChecks`: the reward sandbox; keeps each full report (the validation report) and
   reuses a stored verdict for the same program text instead of dry-running it again.
 - `RunTrainer`: the service's trainer; registers candidates (pending), marks them training when a
-  trainer takes them, and hands the trainer the program's passed report so it is not checked twice.
+  trainer takes them, hands the trainer the program's passed report so it is not checked twice, and
+  renders each trained candidate's rollout video once the engine has stored its outcome.
 - `RunProgress`: the engine's progress events.
 - `TrainingProgress`: the trainer's progress events (phase, steps, cache hit) into the run's event stream.
 """
@@ -23,7 +24,7 @@ from services.orchestrator.storage.runs import RunStore
 from services.orchestrator.storage.states import RoundPhase
 from services.orchestrator.trainers import TrainerBackend, progress_data
 from services.trainer_worker.job import TrainingJob
-from services.trainer_worker.progress import ProgressEvent, ProgressFn
+from services.trainer_worker.progress import ProgressEvent, ProgressFn, RateTracker
 from shared.rewards.report import CheckReport, Kind
 
 # Verdicts that say something about the machine, not the program: never reused.
@@ -82,7 +83,9 @@ class RecordingRewardChecks:
 
 class RunTrainer:
     def __init__(self, backend: TrainerBackend, candidates: CandidateStore,
-                 reward_checks: RewardCheckStore, context: RunContext, progress: ProgressFn | None = None):
+                 reward_checks: RewardCheckStore, context: RunContext, progress: ProgressFn | None = None,
+                 render_videos: bool = False):
+        self.render_videos = render_videos
         self.backend = backend
         self.candidates = candidates
         self.reward_checks = reward_checks
@@ -103,10 +106,23 @@ class RunTrainer:
         run_id = self.context.run_id
         self.candidates.register(run_id, jobs, self.context.round)
         prepared = [self._with_report(j) for j in jobs]
-        yield from self.backend.train(run_id, prepared,
+        outcomes = self.backend.train(run_id, prepared,
                                       lambda candidate_id, worker: self.candidates.mark_training(run_id, candidate_id,
                                                                                                  worker),
-                                      progress=self.progress)
+                                      progress=self.progress,
+                                      on_curve=lambda candidate_id, point: self.candidates.curve_point(
+                                          run_id, candidate_id, point))
+        try:
+            for outcome in outcomes:
+                yield outcome
+                # After the yield: the engine has stored the outcome, so the video never delays or fails it
+                # (training ran in the trainer's process; this is MuJoCo's CPU renderer, in this one).
+                if self.render_videos and outcome.ok and outcome.artifact_dir:
+                    from services.trainer_worker.rollout_video import render_candidate_video
+
+                    render_candidate_video(outcome.artifact_dir)
+        finally:
+            outcomes.close()  # a caller that stops iterating ends the batch (as `yield from` would)
 
 
 class TrainingProgress:
@@ -122,9 +138,10 @@ class TrainingProgress:
         self.interval_s = interval_s
         self.clock = clock
         self._last: dict[str, tuple[str, float]] = {}  # candidate id -> (phase, when stored)
+        self.rates = RateTracker()
 
     def __call__(self, event: ProgressEvent) -> None:
-        data = progress_data(event, self.context.round)
+        data = progress_data(self.rates(event), self.context.round)
         now = self.clock()
         last = self._last.get(event.candidate_id)
         if last is None or last[0] != event.phase or now - last[1] >= self.interval_s:
@@ -149,3 +166,5 @@ class RunProgress:
         elif event == "training":
             self.context.round = data["round"]
             self.runs.set_phase(self.context.run_id, data["round"], RoundPhase.TRAINING)
+        elif event == "rung":  # successive halving: who continues past a rung
+            self.runs.event(self.context.run_id, "rung", data)

@@ -27,6 +27,9 @@ class ProgressEvent(BaseModel):
     elapsed_s: float
     steps_per_second: float | None = None
     cache_hit: bool | None = None
+    # The curve point at `steps` (segmented training: after every segment): evaluation reward and S.
+    eval_reward: float | None = None
+    s: float | None = None
 
     @property
     def eta_s(self) -> float | None:
@@ -37,3 +40,22 @@ class ProgressEvent(BaseModel):
 
 
 ProgressFn = Callable[[ProgressEvent], None]
+
+
+class RateTracker:
+    """Fills in `steps_per_second` where a trainer reports steps without a rate (a segmented program reports
+    its steps after each segment): the steps since the candidate's training began over the time since."""
+
+    def __init__(self) -> None:
+        self._start: dict[str, tuple[float, int]] = {}  # candidate id -> (elapsed_s, steps) when training began
+
+    def __call__(self, event: ProgressEvent) -> ProgressEvent:
+        if event.phase != "training":
+            return event
+        start = self._start.setdefault(event.candidate_id, (event.elapsed_s, event.steps))
+        if event.steps_per_second is not None:
+            return event
+        seconds, steps = event.elapsed_s - start[0], event.steps - start[1]
+        if seconds <= 0 or steps <= 0:
+            return event
+        return event.model_copy(update={"steps_per_second": steps / seconds})

@@ -79,6 +79,10 @@ class TrainerSettings(BaseModel):
                           "~/.cache/d2c/jax-compilation")
     eval_batch: PositiveInt | None = Field(None, description="batched: evaluation runs done at once (lower it to "
                                                              "bound GPU memory); None: all")
+    segmented: bool = Field(
+        False, description="batched: train epoch by epoch with a checkpoint per candidate after each (a killed run's "
+                           "rerun continues every candidate from its last segment; curve points stream live). "
+                           "Jobs with a halving step target and candidates with a checkpoint train segmented anyway")
     pass_env: tuple[str, ...] = Field(
         (), description="extra environment variable names trainers may see besides the allowlist "
                         "(services.trainer_worker.worker_env); credential-looking names are refused")
@@ -233,7 +237,21 @@ class WorkerStats:
 
 
 # ---- the trainer-process kinds -----------------------------------------------------------------------------
-class ProcessTrainer:
+class CheckedSubmit:
+    """`submit` refuses a list with a candidate id twice, then hands it to the trainer's `_submit`."""
+
+    def submit(self, jobs: Sequence[TrainingJob], *, on_start: OnStart | None = None,
+               progress: ProgressFn | None = None) -> Iterator[PoolResult]:
+        jobs = list(jobs)
+        check_unique(jobs)
+        return self._submit(jobs, on_start, progress)
+
+    def _submit(self, jobs: list[TrainingJob], on_start: OnStart | None,
+                progress: ProgressFn | None) -> Iterator[PoolResult]:
+        raise NotImplementedError
+
+
+class ProcessTrainer(CheckedSubmit):
     """BatchedTrainer and LocalTrainer: one long-lived trainer process (services.trainer_worker.trainer_process).
 
     A candidate past its limit is ended by killing the process's group; the candidates of that batch
@@ -293,12 +311,6 @@ class ProcessTrainer:
             return self._ready_process().describe()
 
     # ---- jobs -------------------------------------------------------------------------------------------------
-    def submit(self, jobs: Sequence[TrainingJob], *, on_start: OnStart | None = None,
-               progress: ProgressFn | None = None) -> Iterator[PoolResult]:
-        jobs = list(jobs)
-        check_unique(jobs)
-        return self._submit(jobs, on_start, progress)
-
     def _submit(self, jobs: list[TrainingJob], on_start: OnStart | None,
                 progress: ProgressFn | None) -> Iterator[PoolResult]:
         with self._turn:
@@ -333,7 +345,7 @@ class ProcessTrainer:
             try:
                 process.train(TrainRequest(kind=self.kind, jobs=list(pending.values()), width=s.width,
                                            eval_batch=s.eval_batch, compilation_cache_dir=s.cache_dir(),
-                                           cwd=os.getcwd()))
+                                           segmented=s.segmented, cwd=os.getcwd()))
             except OSError:  # it died between requests: the same as dying while preparing this one
                 death = f"{process.exit_description()}{process.stderr_tail()}"
                 self._end_process()

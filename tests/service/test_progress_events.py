@@ -53,6 +53,12 @@ def test_progress_events_are_stored_throttled_and_shown_in_the_run_detail(make_s
     assert shown == {"c0": ("training", 1536, 1.0), "c1": ("compiling", 0, None)}
     assert detail["llm_estimate"]["requests_per_round"] == [14, 14]
 
+    # a segmented program reports steps after each segment, without a rate: the rate (and the ETA) are derived
+    progress(_event("c1", "training", steps=0, t=10.0))
+    clock.now += 3.0
+    progress(_event("c1", "training", steps=512, t=12.0))
+    assert forwarded[-1][1]["steps_per_second"] == 256.0 and forwarded[-1][1]["eta_s"] == 6.0
+
     context.round = 3  # the next round's candidates replace the last round's in the detail
     progress(_event("c9", "compiling"))
     detail = client.get(f"/api/runs/{run.id}").json()

@@ -51,6 +51,20 @@ class Progress(BaseModel):
     fraction: float = Field(ge=0, le=1, description="candidates done / candidate budget")
 
 
+class VideoOut(BaseModel):
+    """The rendered evaluation episode of a trained candidate (rollout.mp4 + rollout.webp), or why there is none."""
+
+    ok: bool
+    error: str | None = Field(default=None, description="why rendering failed (the candidate itself did not)")
+    video_url: str | None = Field(default=None, description="H.264 mp4")
+    thumbnail_url: str | None = Field(default=None, description="small looping animated WebP")
+    frames: int = 0
+    width: int = 0
+    height: int = 0
+    fps: float = 0.0
+    episode_steps: int = 0
+
+
 class BestCandidate(BaseModel):
     candidate_id: str
     round: int
@@ -58,6 +72,11 @@ class BestCandidate(BaseModel):
     s_3d: float | None
     params: list[float]
     url: str
+    s_std: float | None = Field(default=None, description="standard deviation of S over the evaluation episodes")
+    s_untrained: float | None = Field(default=None, description="S of the same policy before training")
+    near_untrained: bool | None = Field(default=None, description="S - S_untrained <= s_std: within noise of the "
+                                                                  "untrained policy")
+    video: VideoOut | None = Field(default=None, description="None: no video was attempted")
 
 
 class WorkerRoundTraining(BaseModel):
@@ -113,6 +132,8 @@ class RunSummary(BaseModel):
     finished_at: datetime | None
     progress: Progress
     best_s: float | None
+    best_s_std: float | None = Field(default=None, description="the best candidate's std of S over its evaluation "
+                                                               "episodes (lists only; the detail has `best`)")
     best_candidate_id: str | None
     error: str | None
     url: str
@@ -155,6 +176,16 @@ class RunPage(BaseModel):
     offset: int
 
 
+class RobustnessOut(BaseModel):
+    """The candidate's robustness evaluation (docs/evaluation.md "Robustness"), from its metrics."""
+
+    s_mean: float = Field(description="mean S over the perturbed models")
+    s_p10: float = Field(description="10th percentile of S over the perturbed models")
+    robustness: float | None = Field(description="s_p10 / S; null when S <= 0")
+    s_perturbed: list[float] = Field(description="S under each perturbed model, in the profile's order")
+    efficiency: float = Field(description="net displacement per unit control energy (0 when it did not move)")
+
+
 class CandidateSummary(BaseModel):
     id: str
     run_id: str
@@ -162,7 +193,13 @@ class CandidateSummary(BaseModel):
     design_index: int
     reward_index: int
     state: CandidateState
-    s: float | None
+    s: float | None = Field(description="S: Σ over the episode's steps of the torso's 2-D distance from the "
+                                        "origin, mean over the stochastic evaluation episodes")
+    s_std: float | None = Field(default=None, description="standard deviation of S over those episodes")
+    s_untrained: float | None = Field(default=None, description="S of the policy before training (the curve's "
+                                                                "first point)")
+    near_untrained: bool | None = Field(default=None, description="S - S_untrained <= s_std: training did not "
+                                                                  "beat the untrained policy beyond noise")
     s_3d: float | None
     params: list[float]
     reward_summary: str
@@ -172,14 +209,21 @@ class CandidateSummary(BaseModel):
     metrics: dict[str, float]
     url: str
     picture_url: str
+    robustness: RobustnessOut | None = Field(None, description="null when the candidate has no robustness "
+                                                               "evaluation (its run's profile was off)")
 
 
 class Archive(BaseModel):
     run_id: str
     task: str
     parameter_names: list[str]
+    parameter_bounds: list[tuple[float, float]] = Field(default_factory=list,
+                                                        description="[low, high] of each design parameter")
     best_candidate_id: str | None
     candidates: list[CandidateSummary] = Field(description="every candidate, best S first (unscored last)")
+    select: str = Field("s", description="the run's winner rule: s, robust or pareto")
+    pareto_front: list[str] = Field(default_factory=list, description="ids of the run's candidates no other "
+                                    "dominates over (S, robustness, efficiency), by id (engine/selection.py)")
 
 
 class DesignEntry(BaseModel):
@@ -280,6 +324,8 @@ class CandidateDetail(CandidateSummary):
     validation: ValidationReport
     curve: list[CurvePointOut]
     artifacts: list[ArtifactInfo]
+    video: VideoOut | None = Field(default=None, description="the rendered evaluation episode; None: not "
+                                                             "attempted (not trained, or videos switched off)")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
@@ -342,3 +388,25 @@ class Health(BaseModel):
     database: Literal["ok", "unreachable"]
     executor: Literal["running", "paused", "stopped"]
     version: str
+
+
+class ParameterImportanceItem(BaseModel):
+    name: str
+    importance: float = Field(ge=0, le=1, description="share of the forest's impurity decrease; all sum to 1")
+
+
+class ParameterImportance(BaseModel):
+    """How much each design parameter explains S across the run's scored candidates."""
+
+    run_id: str
+    method: str = Field(description="the estimator")
+    candidates: int = Field(description="scored candidates it was fitted on")
+    parameters: list[ParameterImportanceItem] = Field(description="largest first; empty when it cannot be "
+                                                                  "estimated (see reason)")
+    reason: str | None = Field(default=None, description="why there is no estimate yet")
+
+
+class RunExport(BaseModel):
+    run: RunDetail
+    columns: list[str] = Field(description="the candidate fields, design parameters and metrics, in CSV order")
+    candidates: list[dict[str, Any]] = Field(description="one object per candidate, keyed by `columns`")

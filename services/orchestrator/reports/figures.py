@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import io
 import math
+import textwrap
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -36,8 +37,6 @@ METHOD_LABELS = {
     "d2c": "D2C", "zero_shot": "zero-shot", "single_agent": "single-agent", "thesis_only": "thesis-only",
     "no_judges": "no judges", "eureka": "Eureka", "bo": "BO", "robomore": "RoboMoRe", "default": "Default",
 }
-TASK_LABELS = {"ant": "Ant", "half_cheetah": "HalfCheetah", "hopper": "Hopper", "swimmer": "Swimmer",
-               "walker2d": "Walker2D"}
 # Reference lines are dashed, as in the paper; zero-shot's longer dashes tell it from Default's.
 ZERO_SHOT_DASHES = (0, (7, 3))
 _EXTRA_COLOURS = ["#17becf", "#bcbd22", "#e377c2", "#8c564b", "#9467bd"]
@@ -54,7 +53,10 @@ def method_label(method: str) -> str:
 
 
 def task_label(task: str) -> str:
-    return TASK_LABELS.get(task, task)
+    """The Task's title (the paper's label), or the name itself for a task this version does not know."""
+    from shared.tasks import TASK_NAMES, get_task
+
+    return get_task(task).title if task in TASK_NAMES else task
 
 
 def method_colour(method: str, order: Sequence[str] = ()) -> str:
@@ -190,6 +192,21 @@ def broken_scale(tops: Sequence[float], ratio: float = 2.5) -> tuple[tuple[float
 
 
 # ---- run figures ---------------------------------------------------------------------------------
+def round_spread(rounds: Sequence[int], width: float = 0.36) -> np.ndarray:
+    """Horizontal offsets that spread each round's dots symmetrically around the round (so they neither hide
+    each other nor drift off it): the k-th of n dots of a round sits at (k - (n-1)/2) * step, within ±width/2."""
+    offsets = np.zeros(len(rounds))
+    seen: dict[int, list[int]] = {}
+    for i, r in enumerate(rounds):
+        seen.setdefault(r, []).append(i)
+    for members in seen.values():
+        n = len(members)
+        step = min(0.06, width / max(n - 1, 1))
+        for k, i in enumerate(members):
+            offsets[i] = (k - (n - 1) / 2) * step
+    return offsets
+
+
 @_styled
 def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[tuple[int, float]],
                        default: float | None = None, zero_shot: float | None = None, title: str = "",
@@ -198,7 +215,7 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
     fig, ax = _figure("wide")
     if candidates:
         rounds = np.array([c[0] for c in candidates], dtype=float)
-        jitter = (np.arange(len(candidates)) % 7 - 3) * 0.03  # deterministic spread so dots do not hide each other
+        jitter = round_spread([c[0] for c in candidates])  # deterministic, centred on each round
         ax.scatter(rounds + jitter, [c[1] for c in candidates], s=22, alpha=0.55, color=METHOD_COLOURS["d2c"],
                    edgecolors="none", label="candidate")
     if best:
@@ -215,8 +232,10 @@ def best_so_far_figure(candidates: Sequence[tuple[int, float]], best: Sequence[t
     all_rounds = sorted({c[0] for c in candidates} | {b[0] for b in best} | set(failed))
     if all_rounds:
         ax.set_xticks(all_rounds)
+        # Half a round either side: with one round, autoscaling would stretch the jitter over the whole axis.
+        ax.set_xlim(all_rounds[0] - 0.5, all_rounds[-1] + 0.5)
     ax.set_xlabel("round")
-    ax.set_ylabel("S (summed torso distance from the origin, m)")
+    ax.set_ylabel("S (Σ over steps of the torso's distance from the origin)")
     ax.set_title(title or "Best-so-far S over rounds")
     ax.legend(loc="best")
     fig.tight_layout()
@@ -237,7 +256,8 @@ def gallery_figure(images: Sequence[tuple[np.ndarray | None, str]], columns: int
             image, caption = images[i]
             if image is not None:
                 ax.imshow(image)
-            ax.set_title(caption, fontsize=9)
+            # Wrapped to the cell's width (about 34 characters of 9 pt in 3 in): a long id never runs off the cell.
+            ax.set_title("\n".join(textwrap.wrap(caption, width=34)) or caption, fontsize=9)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -251,7 +271,7 @@ def training_curve_figure(curves: Mapping[str, Sequence[tuple[int, float]]], tit
     for label, points in curves.items():
         ax.plot([p[0] for p in points], [p[1] for p in points], marker="o", markersize=3, label=label)
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("S at evaluation (m)")
+    ax.set_ylabel("S at evaluation")
     ax.set_title(title or "Training curve")
     if len(curves) > 1:
         ax.legend(loc="best")
@@ -411,4 +431,61 @@ def similarity_figure(panels: Sequence[tuple[str, Sequence[str], np.ndarray]], c
                             color="white" if m[r, c] < 0.6 else "black")
         ax.set_title(title)
     fig.colorbar(image, ax=list(axes.flat), shrink=0.8, label="cosine similarity")
+    return _png(fig)
+
+
+# ---- robustness and the Pareto front (issue #20) ---------------------------------------------------
+PARETO_AXES = ("S", "robustness (S_p10 / S)", "efficiency (m per unit control energy)")
+
+
+@_styled
+def pareto_figure(points: Sequence[tuple[str, tuple[float, float, float]]], front: Sequence[str],
+                  selected: Sequence[str] = (), hypervolume: float | None = None, title: str = "") -> bytes:
+    """The run's candidates over (S, robustness, efficiency) in the three 2-D projections; the Pareto front
+    (over all three objectives) in colour, the rounds' selected winners ringed."""
+    if not points:
+        raise ValueError("pareto_figure needs at least one scored candidate")
+    fig, axes = _figure("panel_row", nrows=1, ncols=3)
+    on_front, chosen = set(front), set(selected)
+    for ax, (i, j) in zip(axes, ((0, 1), (0, 2), (1, 2)), strict=True):
+        for group, colour, label in ((False, "#bbbbbb", "dominated"), (True, METHOD_COLOURS["d2c"], "Pareto front")):
+            xs = [p[i] for cid, p in points if (cid in on_front) is group]
+            ys = [p[j] for cid, p in points if (cid in on_front) is group]
+            if xs:
+                ax.scatter(xs, ys, s=28, color=colour, label=label, zorder=3 if group else 2)
+        ringed = [p for cid, p in points if cid in chosen]
+        if ringed:
+            ax.scatter([p[i] for p in ringed], [p[j] for p in ringed], s=110, facecolors="none",
+                       edgecolors="#d62728", linewidths=1.5, label="selected", zorder=4)
+        ax.set_xlabel(PARETO_AXES[i])
+        ax.set_ylabel(PARETO_AXES[j])
+    axes[0].legend(loc="best")
+    heading = title or "Pareto front over (S, robustness, efficiency)"
+    if hypervolume is not None:
+        heading += f" — normalised 3-D hypervolume {hypervolume:.3f}"
+    fig.suptitle(heading)
+    fig.tight_layout()
+    return _png(fig)
+
+
+@_styled
+def perturbation_bars_figure(candidates: Sequence[tuple[str, float, Sequence[float]]], title: str = "") -> bytes:
+    """Per candidate: S on the nominal model and S under each perturbed model, grouped bars."""
+    if not candidates:
+        raise ValueError("perturbation_bars_figure needs at least one candidate")
+    models = max(len(s) for _, _, s in candidates)
+    fig, ax = _figure("wide")
+    width = 0.8 / (models + 1)
+    x = np.arange(len(candidates))
+    ax.bar(x - 0.4 + width / 2, [c[1] for c in candidates], width, color="#444444", label="nominal")
+    cmap = plt.get_cmap("viridis")
+    for m in range(models):
+        values = [c[2][m] if m < len(c[2]) else 0.0 for c in candidates]
+        ax.bar(x - 0.4 + width * (m + 1.5), values, width, color=cmap(m / max(models - 1, 1)),
+               label=f"perturbed {m}" if models <= 8 else None)
+    ax.set_xticks(x, [c[0] for c in candidates], rotation=30, ha="right", fontsize=8)
+    ax.set_ylabel("S (m)")
+    ax.set_title(title or "S under each perturbed model")
+    ax.legend(loc="best", ncol=3, fontsize=7)
+    fig.tight_layout()
     return _png(fig)

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from services.llm_gateway.ledger import summarize
+from services.orchestrator.analysis.hypervolume import hypervolume
+from services.orchestrator.engine import selection
 from services.orchestrator.engine.records import CandidateRecord, CandidateState, RoundRecord
 from services.orchestrator.engine.spec import Method
 from services.orchestrator.reports import figures as fig
@@ -26,9 +28,11 @@ from services.orchestrator.reports.document import (
     Section,
     Table,
     Text,
+    Video,
     write_report,
 )
 from services.orchestrator.reports.run_data import RunData, read_json
+from shared.scoring import S_DEFINITION, near_untrained
 from shared.tasks import get_task
 from shared.wording import shape
 
@@ -52,6 +56,53 @@ def fmt(value: float | None, digits: int = 1) -> str:
 
 def pct(value: float | None) -> str:
     return "–" if value is None else f"{100 * value:.1f} %"
+
+
+def s_pm(c: CandidateRecord | None, digits: int = 1) -> str:
+    """S ± its standard deviation over the evaluation episodes (the trainers' `score_std`), as text."""
+    if c is None or c.s is None:
+        return "–"
+    std = c.metrics.get("score_std")
+    return fmt(c.s, digits) if std is None else f"{fmt(c.s, digits)} ± {fmt(std, digits)}"
+
+
+def is_near_untrained(c: CandidateRecord | None) -> bool | None:
+    if c is None:
+        return None
+    return near_untrained(c.s, c.metrics.get("score_std"), c.metrics.get("score_untrained"))
+
+
+def noise_note(c: CandidateRecord | None, what: str) -> Note | None:
+    """A warning when `c`'s S is within noise of its untrained policy's."""
+    if not is_near_untrained(c):
+        return None
+    return Note(f"{what} ({c.candidate_id}) has S = {s_pm(c)}, within one standard deviation of its untrained "
+                f"policy's S = {fmt(c.metrics.get('score_untrained'))}: training did not beat the untrained policy "
+                "beyond noise, so this S says little about the design or the reward.")
+
+
+def _candidate_video(run: RunData, c: CandidateRecord, name: str, caption: str, render: bool) -> Video | str:
+    """The candidate's rollout video (rollout.mp4 + rollout.webp of its artifact folder), rendered into a temporary
+    folder when it is missing and `render` allows; else the reason there is none."""
+    import tempfile
+
+    from services.trainer_worker.rollout_video import THUMBNAIL, VIDEO, read_status, render_candidate_video
+
+    folder = run.artifact_dir(c)
+    if folder is None:
+        return f"no video of {c.candidate_id}: its artifact folder is not on this machine"
+    status = read_status(folder)
+    if status is not None and status.ok and (folder / VIDEO).is_file() and (folder / THUMBNAIL).is_file():
+        return Video(name, (folder / VIDEO).read_bytes(), (folder / THUMBNAIL).read_bytes(), caption,
+                     status.width, status.height)
+    if not render:
+        return f"no video of {c.candidate_id}: {status.error if status else 'not rendered'} (rendering switched off)"
+    with tempfile.TemporaryDirectory(prefix="d2c-report-video-") as tmp:
+        status = render_candidate_video(folder, out_dir=tmp)  # the artifact folder is only read
+        if not status.ok:
+            return f"no video of {c.candidate_id}: {status.error}"
+        return Video(name, (Path(tmp) / VIDEO).read_bytes(), (Path(tmp) / THUMBNAIL).read_bytes(), caption,
+                     status.width, status.height)
 
 
 def _render_all(renderer: Renderer | None, task: str, items: Sequence[tuple[Sequence[float], str]]
@@ -84,8 +135,10 @@ def run_report(run: RunData, *, default_s: float | None = None, default_source: 
                                 f"{spec.budget}; LLM {spec.llm}; seed {spec.seed}; top-k {spec.top_k}"),
               ("Candidate budget", f"{len(outcome.archive)} trained of {outcome.candidate_budget}"),
               ("Run id", run.run_id), ("State", run.state), ("Read from", run.source),
-              ("Best", f"{best.candidate_id}: S = {fmt(best.s)}, S_3d = {fmt(best.s_3d)}" if best else "none yet")],
-        notes=list(run.notes))
+              ("Best", f"{best.candidate_id}: S = {s_pm(best)}, S_3d = {fmt(best.s_3d)}"
+                       + (" — ≈ untrained (within noise of its untrained policy)" if is_near_untrained(best) else "")
+                       if best else "none yet")],
+        notes=list(run.notes), footer=S_DEFINITION)
     if default_s is not None:
         report.meta.append(("Default S", f"{fmt(default_s)} ({default_source or 'given'})"))
     report.sections.append(_progress_section(outcome, default_s, zero_shot_s))
@@ -93,6 +146,9 @@ def run_report(run: RunData, *, default_s: float | None = None, default_source: 
     report.sections.append(_reward_section(run))
     report.sections.append(_rounds_section(outcome.rounds, outcome.best_per_round))
     report.sections.append(_candidates_section(outcome.archive))
+    robustness = robustness_section(outcome.archive, outcome.rounds, spec.select.value)
+    if robustness is not None:
+        report.sections.append(robustness)
     report.sections.append(_reliability_section(run))
     report.sections.append(_budget_section(run))
     report.sections.append(_roles_section(run))
@@ -144,7 +200,13 @@ def _design_sections(run: RunData, renderer: Renderer | None) -> list[Section]:
     if best is None:
         section.blocks.append(Note("no candidate has a score yet"))
         return [section]
-    images, why = _render_all(renderer, spec.task, [(best.params, f"{best.candidate_id[-24:]} · S = {fmt(best.s, 0)}")])
+    note = noise_note(best, "The best candidate")
+    if note is not None:
+        section.blocks.append(note)
+    clip = _candidate_video(run, best, "best_episode", f"The best candidate's deterministic evaluation episode "
+                            f"(round {best.round}, S = {s_pm(best)}).", renderer is not None)
+    section.blocks.append(clip if isinstance(clip, Video) else Note(clip))
+    images, why = _render_all(renderer, spec.task, [(best.params, f"{best.candidate_id} · S = {fmt(best.s, 0)}")])
     if images:
         section.blocks.append(Figure("best_design", fig.gallery_figure(images, columns=1),
                                      f"The best design at its initial pose (round {best.round}, S = {fmt(best.s)}).",
@@ -179,6 +241,13 @@ def _design_sections(run: RunData, renderer: Renderer | None) -> list[Section]:
                                          "rendered at its initial pose.", alt="gallery of round winners"))
         elif why:
             gallery.blocks.append(Note(why))
+        for r, c in winners:
+            if best is not None and c.candidate_id == best.candidate_id:
+                continue  # shown above
+            clip = _candidate_video(run, c, f"round_{r.round}_winner_episode",
+                                    f"Round {r.round}'s winner {c.candidate_id}: S = {s_pm(c)}"
+                                    + (" (≈ untrained)" if is_near_untrained(c) else "") + ".", renderer is not None)
+            gallery.blocks.append(clip if isinstance(clip, Video) else Note(clip))
         sections.append(gallery)
     return sections
 
@@ -209,11 +278,12 @@ def _rounds_section(rounds: Sequence[RoundRecord], best_per_round: dict[int, flo
     for r in rounds:
         winner = next((c for c in r.candidates if c.candidate_id == r.winner_id), None)
         failed = sum(1 for c in r.candidates if c.state is not CandidateState.SUCCEEDED)
-        rows.append([str(r.round), str(len(r.candidates)), str(failed), fmt(winner.s if winner else None),
+        rows.append([str(r.round), str(len(r.candidates)), str(failed),
+                     s_pm(winner) + (" ≈ untrained" if is_near_untrained(winner) else ""),
                      fmt(winner.s_3d if winner else None), fmt(best_per_round.get(r.round)),
                      r.winner_id or "–"])
-    section = Section("Rounds", [Table(["Round", "Candidates", "Failed", "Winner S", "Winner S_3d", "Best so far S",
-                                        "Winner"], rows, numeric=[True] * 6,
+    section = Section("Rounds", [Table(["Round", "Candidates", "Failed", "Winner S ± std", "Winner S_3d",
+                                        "Best so far S", "Winner"], rows, numeric=[True] * 6,
                                        caption="Per round: candidates trained, the round winner and the best S "
                                                "found up to that round.")])
     for r in rounds:
@@ -224,11 +294,72 @@ def _rounds_section(rounds: Sequence[RoundRecord], best_per_round: dict[int, flo
 
 def _candidates_section(archive: Sequence[CandidateRecord]) -> Section:
     ordered = sorted(archive, key=lambda c: (c.round, -c.score, c.candidate_id))
-    rows = [[c.candidate_id, str(c.round), str(c.design_index), str(c.reward_index), fmt(c.s), fmt(c.s_3d),
-             c.state.value, c.error or ""] for c in ordered]
-    return Section("Candidates", [Table(["Candidate", "Round", "Design", "Reward", "S", "S_3d", "State", "Error"],
-                                        rows, numeric=[False, True, True, True, True, True],
-                                        caption="Every candidate of the run, by round and S.")])
+    rows = [[c.candidate_id, str(c.round), str(c.design_index), str(c.reward_index), s_pm(c),
+             fmt(c.metrics.get("score_untrained")), "yes" if is_near_untrained(c) else "",
+             fmt(c.s_3d), c.state.value, c.error or ""] for c in ordered]
+    noisy = sum(1 for c in archive if is_near_untrained(c))
+    caption = ("Every candidate of the run, by round and S. S ± std over the evaluation episodes; 'untrained S' is "
+               "the same policy before training (the curve's first point); '≈ untrained' marks an S within one "
+               f"standard deviation of it ({noisy} of {len(archive)}).")
+    return Section("Candidates", [Table(["Candidate", "Round", "Design", "Reward", "S ± std", "Untrained S",
+                                         "≈ untrained", "S_3d", "State", "Error"],
+                                        rows, numeric=[False, True, True, True, True, True, False, True],
+                                        caption=caption)])
+
+
+def robustness_section(archive: Sequence[CandidateRecord], rounds: Sequence[RoundRecord],
+                       select: str = "s", bars: int = 12) -> Section | None:
+    """Robustness under domain randomisation: the figures per candidate, the Pareto front over (S, robustness,
+    efficiency) in 2-D projections with its normalised 3-D hypervolume, and S under each perturbed model for
+    the best `bars` candidates by S. None when no candidate has a robustness evaluation."""
+    scored = [c for c in archive if c.state is CandidateState.SUCCEEDED and c.s is not None]
+    evaluated = [c for c in scored if "robust_s_p10" in c.metrics]
+    if not evaluated:
+        return None
+    front = selection.pareto_front(scored)
+    on_front = {c.candidate_id for c in front}
+    winners = [r.winner_id for r in rounds if r.winner_id]
+    section = Section("Robustness and the Pareto front")
+    section.blocks.append(Note(f"Every candidate was also scored on perturbed models of its design (friction, body "
+                               f"masses, actuator gear, observation noise; docs/evaluation.md). Selection: "
+                               f"{select}."))
+    ordered = sorted(scored, key=lambda c: (-c.score, c.candidate_id))
+    rows = []
+    for c in ordered:
+        s, robust, eff = selection.objectives(c)
+        rows.append([c.candidate_id, str(c.round), fmt(c.s), fmt(c.metrics.get("robust_s_mean")),
+                     fmt(c.metrics.get("robust_s_p10")), fmt(c.metrics.get("robustness"), 2), fmt(eff, 3),
+                     "yes" if c.candidate_id in on_front else "", "yes" if c.candidate_id in winners else ""])
+    section.blocks.append(Table(["Candidate", "Round", "S", "S mean (perturbed)", "S_p10", "Robustness",
+                                 "Efficiency", "Pareto front", "Selected"], rows,
+                                numeric=[False, True, True, True, True, True, True],
+                                caption="Robustness = S_p10 / S; efficiency = metres per unit control energy."))
+    points = [(c.candidate_id, selection.objectives(c)) for c in scored]
+    try:
+        volume = normalised_hypervolume([p for _, p in points])
+    except ValueError:  # an objective that is 0 for every candidate (e.g. nobody moved): no volume to show
+        volume = None
+    section.blocks.append(Figure("pareto_front", fig.pareto_figure(points, sorted(on_front), winners, volume),
+                                 caption="The run's candidates over (S, robustness, efficiency), three 2-D "
+                                         "projections; coloured: the 3-D Pareto front; ringed: the rounds' "
+                                         "selected winners.",
+                                 alt="Pareto front scatter plots"))
+    top = [c for c in ordered if "robust_s_p10" in c.metrics][:bars]
+    series = [(c.candidate_id, float(c.s), [c.metrics[f"robust_s_{i}"] for i in range(int(c.metrics.get(
+        "robust_models", 0))) if f"robust_s_{i}" in c.metrics]) for c in top]
+    section.blocks.append(Figure("perturbation_bars", fig.perturbation_bars_figure(series),
+                                 caption=f"S on the nominal model and under each perturbed model, the best "
+                                         f"{len(top)} candidates by S.", alt="grouped bars of S per perturbation"))
+    return section
+
+
+def normalised_hypervolume(points: Sequence[tuple[float, float, float]]) -> float:
+    """The 3-D hypervolume (analysis/hypervolume.py) of points scaled by their per-objective maxima, reference 0."""
+    a = np.asarray(points, dtype=np.float64)
+    tops = a.max(axis=0)
+    if a.size == 0 or np.any(tops <= 0):
+        raise ValueError("every objective needs a positive maximum")
+    return float(hypervolume(np.clip(a / tops, 0.0, None), [0.0, 0.0, 0.0]))
 
 
 def _reliability_section(run: RunData) -> Section:
@@ -407,6 +538,7 @@ def experiment_report(results, *, rounds: RoundsSource | None = None,
     methods = [m.value for m in spec.methods]
     done = sum(1 for s in results.searches if s.state == "succeeded")
     report = Report(
+        footer=S_DEFINITION,
         title=f"Experiment report — {results.experiment_id}",
         subtitle=results.name or spec.name,
         meta=[("Experiment", results.experiment_id), ("Name", spec.name), ("State", f"{results.state} "
@@ -648,7 +780,7 @@ def _search_candidates(stored, search) -> list[CandidateRecord] | None:
 
 
 def _hypervolume_section(results, methods: list[str], stored) -> Section:
-    from services.orchestrator.analysis.hypervolume import DIMENSIONS, normalisation_bounds, run_hypervolume
+    from services.orchestrator.analysis.hypervolume import dimensions, normalisation_bounds, run_hypervolume
 
     section = Section("Pareto hypervolume")
     if stored is None:
@@ -670,7 +802,7 @@ def _hypervolume_section(results, methods: list[str], stored) -> Section:
             m, sd, n = fig.mean_std([v for (meth, _), v in values.items() if meth == method])
             if n:
                 mean[(task, method)], std[(task, method)] = m, sd
-                rows.append([fig.task_label(task), " × ".join(DIMENSIONS[task]), fig.method_label(method), str(n),
+                rows.append([fig.task_label(task), " × ".join(dimensions(task)), fig.method_label(method), str(n),
                              f"{m:.3f}", f"{sd:.3f}"])
     for problem in problems:
         section.blocks.append(Note(f"hypervolume not computed for {problem}"))
@@ -681,7 +813,7 @@ def _hypervolume_section(results, methods: list[str], stored) -> Section:
     section.blocks.append(Figure("hypervolume", fig.grouped_bars_figure(
         tasks, methods, mean, std, ylabel="hypervolume (normalised objectives)",
         title="Pareto hypervolume of each search's candidates (mean ± std over seeds)", allow_break=False,
-        group_labels={t: f"{fig.task_label(t)} ({len(DIMENSIONS[t])}-D)" for t in tasks}),
+        group_labels={t: f"{fig.task_label(t)} ({len(dimensions(t))}-D)" for t in tasks}),
         "Exact hypervolume of the candidates' (distance, stability, efficiency) points — 3-D where stability is "
         "informative, 2-D (distance, efficiency) otherwise — each objective scaled by its largest value over every "
         "search of the task, reference point at 0."))
