@@ -49,7 +49,10 @@ def _duration(seconds: float) -> str:
 class TrainingView:
     """Call with trainer progress (`update(candidate_id, phase=..., steps=..., ...)`); `close()` at the end."""
 
-    def __init__(self, stream=None, *, tty: bool | None = None, heartbeat_s: float = 15.0, prefix: str = ""):
+    def __init__(self, stream=None, *, tty: bool | None = None, heartbeat_s: float = 15.0, prefix: str = "",
+                 waiting: str | None = None):
+        """`waiting`: what is shown, with a ticking clock, until the first candidate's event arrives (a trainer
+        process that is still starting, or preparing the batch)."""
         self.stream = stream or sys.stderr
         self.tty = (hasattr(self.stream, "isatty") and self.stream.isatty()) if tty is None else tty
         self.heartbeat_s = heartbeat_s
@@ -60,6 +63,7 @@ class TrainingView:
         self._progress = None
         self._stop = threading.Event()
         self._ticker: threading.Thread | None = None
+        self._waiting = _Candidate(label=waiting, phase="waiting") if waiting else None
         if self.tty:
             from rich.console import Console
             from rich.progress import BarColumn, Progress, TextColumn
@@ -68,9 +72,14 @@ class TrainingView:
                                       TextColumn("{task.fields[status]}"),
                                       console=Console(file=self.stream), refresh_per_second=4, transient=False)
             self._progress.start()
+            if self._waiting is not None:
+                self._draw(self._waiting, time.monotonic())
             self._ticker = threading.Thread(target=self._tick, name="d2c-progress", daemon=True)
             self._ticker.start()
-        elif heartbeat_s > 0:
+        else:
+            if self._waiting is not None:
+                self._line(self._waiting, time.monotonic())
+        if not self.tty and heartbeat_s > 0:
             self._ticker = threading.Thread(target=self._heartbeat, name="d2c-progress", daemon=True)
             self._ticker.start()
 
@@ -80,6 +89,10 @@ class TrainingView:
                **_ignored) -> None:
         now = time.monotonic()
         with self._lock:
+            if self._waiting is not None:  # the trainer has begun: the waiting row gives way to the candidates
+                if self._progress is not None and self._waiting.task_id is not None:
+                    self._progress.remove_task(self._waiting.task_id)
+                self._waiting = None
             c = self._candidates.get(candidate_id)
             if c is None:
                 c = self._candidates[candidate_id] = _Candidate(label=label or candidate_id)
@@ -132,6 +145,8 @@ class TrainingView:
         """`compiling 1 min 05 s (cache hit)` / `training 12,288/20,480 steps 2,310 steps/s ETA 4 s`."""
         in_phase = now - c.phase_started
         parts = [f"{_LABELS.get(c.phase, c.phase):<10}"]
+        if c.phase == "waiting":
+            return f"{_duration(in_phase)}"
         if c.phase == "compiling":
             parts.append(_duration(in_phase))
         elif c.phase == "training":
@@ -175,7 +190,7 @@ class TrainingView:
         while not self._stop.wait(0.5):
             with self._lock:
                 now = time.monotonic()
-                for c in self._candidates.values():
+                for c in [*self._candidates.values(), *([self._waiting] if self._waiting else [])]:
                     if c.phase != "done":
                         self._draw(c, now)
 
@@ -183,6 +198,8 @@ class TrainingView:
         while not self._stop.wait(min(1.0, self.heartbeat_s)):
             with self._lock:
                 now = time.monotonic()
+                if self._waiting is not None and now - self._waiting.last_line >= self.heartbeat_s:
+                    self._line(self._waiting, now)
                 waiting = [c for c in self._candidates.values()
                            if c.phase not in ("done",) and now - c.last_line >= self.heartbeat_s]
                 # A batch's candidates move together: one line for the first of each phase is enough.

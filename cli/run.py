@@ -140,7 +140,7 @@ def run(args) -> int:
         elif event == "training":
             end_view()
             say(f"round {data['round']}: training {count(data['candidates'], 'candidate')}")
-            view.append(TrainingView(prefix="         "))
+            view.append(TrainingView(prefix="         ", waiting=f"round {data['round']}: starting the trainer"))
             waiting[0] = data["candidates"]
         elif event == "candidate_progress":
             if view:

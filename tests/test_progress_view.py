@@ -45,3 +45,17 @@ def test_a_terminal_gets_progress_bars_and_caller_lines_above_them():
     text = out.getvalue()
     assert "round 1: training 1 candidate" in text
     assert "r1 c0" in text and "━" in text and "done       2,048/2,048 steps 800 steps/s cache hit" in text
+
+
+def test_the_wait_for_the_trainer_ticks_until_the_first_candidate_event():
+    out = io.StringIO()
+    view = TrainingView(out, tty=False, heartbeat_s=0.4, waiting="round 1: starting the trainer")
+    time.sleep(1.3)
+    view.update("c0", phase="compiling", steps=0, total_steps=2048)
+    time.sleep(0.5)
+    view.close()
+    lines = out.getvalue().splitlines()
+    waits = [line for line in lines if line.startswith("[round 1: starting the trainer] ")]
+    assert len(waits) >= 2 and waits[-1].endswith(" 1 s")  # "[round 1: starting the trainer] 1 s": it ticked
+    assert lines.index(waits[-1]) < lines.index(next(line for line in lines if line.startswith("[c0] compiling")))
+    assert not any("starting the trainer" in line for line in lines[lines.index(waits[-1]) + 1:])

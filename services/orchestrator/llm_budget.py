@@ -75,6 +75,8 @@ class LLMEstimate(BaseModel):
         basis = "tokens per request from " + " and ".join(
             {"ledger": "this database's ledger", "paper": "the paper's per-round figures"}[s] for s in sources)
         rounds = f" × {self.rounds} round{'s' if self.rounds != 1 else ''}" if len(set(counts)) == 1 else ""
+        if self.offline:  # the offline agents answer on this machine: tokens mean nothing there
+            return f"LLM estimate: {shape}{rounds} = {self.requests:,} requests to the offline agents, {cost}"
         return f"LLM estimate: {shape}{rounds} = {self.requests:,} requests, {tokens}, {cost}; {basis}"
 
 

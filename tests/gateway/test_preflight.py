@@ -207,3 +207,23 @@ def test_d2c_experiment_checks_the_model_before_any_search(fake_llm, tmp_path, c
     assert code == 1 and f"d2c experiment: llm {MODEL}: model {MODEL!r} cannot be called: litellm reports missing " \
                          "OPENAI_API_KEY (set D2C_OPENAI_API_KEY" in err and "Traceback" not in err
     assert not out.exists() and fake_llm.hits == []
+
+
+def test_the_estimate_line_of_a_hosted_and_an_offline_model(litellm_loaded):
+    from services.orchestrator.engine.spec import RunSpec
+    from services.orchestrator.llm_budget import estimate
+
+    hosted = estimate(RunSpec(task="ant", llm="openai/gpt-4o", rounds=5))
+    assert hosted.requests_per_round == [36] * 5 and hosted.tokens_in == 5 * 142_400
+    assert hosted.cost_usd is not None and hosted.cost_usd > 0
+    assert hosted.line().startswith("LLM estimate: 36 requests per round × 5 rounds = 180 requests, ≈ 712k tokens "
+                                    f"in / 91k out, ≈ ${hosted.cost_usd:,.2f} (litellm's cost table for openai/gpt-4o)")
+    # the ledger's history replaces the paper's figure of a phase it has calls of
+    seen = estimate(RunSpec(task="ant", llm="openai/gpt-4o", rounds=1), {"reward": (1000.0, 200.0, 7)})
+    reward = next(p for p in seen.phases if p.phase == "reward")
+    assert (reward.source, reward.history_calls, reward.tokens_in_per_request) == ("ledger", 7, 1000.0)
+    assert "from this database's ledger and the paper's per-round figures" in seen.line()
+    offline = estimate(RunSpec(task="ant", method="eureka", rounds=2, designs=2, rewards=3))
+    assert offline.line() == "LLM estimate: 6 requests per round × 2 rounds = 12 requests to the offline agents, " \
+                             "no cost (offline agents)"
+    assert estimate(RunSpec(task="ant", method="bo")).line() == "LLM: no requests (offline)"
