@@ -97,6 +97,7 @@ def _stock_variant(task, ctrl_weight: float) -> str:
 
 
 PROFILE = "paper"  # set from --profile
+PHYSICS = "reference"  # set from --physics
 
 
 def _jobs(task, designs, rewards, seeds, overrides, root: Path, prefix: str):
@@ -106,7 +107,7 @@ def _jobs(task, designs, rewards, seeds, overrides, root: Path, prefix: str):
     jobs = []
     for i, (d, r, s) in enumerate(zip(designs, rewards, seeds, strict=True)):
         jobs.append(TrainingJob(candidate_id=f"{prefix}{i:02d}", task=task.name, params=d, reward_source=r, seed=s,
-                                budget=Budget(profile=PROFILE, overrides=overrides),
+                                budget=Budget(profile=PROFILE, overrides=overrides), physics=PHYSICS,
                                 artifact_dir=str(root / f"{prefix}{i:02d}")))
     return jobs
 
@@ -146,7 +147,7 @@ def raw_stepping(task, xmls: list[str], sources: list[str], num_envs: int, steps
     from services.trainer_worker.batched.stacking import stack_designs
     from shared.rewards.compile import compile_reward
 
-    template = template_env(task.name)
+    template = template_env(task.name, PHYSICS)
     stacked = stack_designs(xmls, template.sys)
     table = RewardTable(task, [slot_of(s, compile_reward(s)) for s in sources])
     index = jp.asarray([table.index(slot_of(s, None).sha256) for s in sources], dtype=jp.int32)
@@ -198,7 +199,7 @@ def cmd_round(args) -> dict:
 
     if args.raw_steps > 0:
         chunk = jobs[:width] + [jobs[0]] * (width - len(jobs[:width]))
-        xmls = [task.design_space.to_xml(j.params) for j in chunk]
+        xmls = [task.design_space.to_xml(j.params, j.physics) for j in chunk]
         report["raw"] = raw_stepping(task, xmls, [j.reward_source for j in chunk], hp.num_envs, args.raw_steps)
 
     started = time.perf_counter()
@@ -417,6 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--num-envs", dest="num_envs", type=int, default=None)
         p.add_argument("--override", action="append", default=[], help="FIELD=JSON hyperparameter override")
         p.add_argument("--candidates", type=int, default=candidates)
+        p.add_argument("--physics", default="reference", choices=["reference", "fast"], help="physics profile")
         p.add_argument("--rewards", type=int, default=2, help="distinct reward programs (stock, paper, variants)")
         p.add_argument("--out", default=None, help="artifact root (default: a temporary folder)")
         p.add_argument("--cache-dir", default=None, help="persistent JAX compilation cache")
@@ -447,8 +449,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json-out", default=None)
     p.add_argument("--profile", default="paper")
     args = parser.parse_args(argv)
-    global PROFILE
+    global PROFILE, PHYSICS
     PROFILE = args.profile
+    PHYSICS = getattr(args, "physics", PHYSICS)
 
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     import shared.quiet_imports  # noqa: F401

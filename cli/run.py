@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from cli.main import UsageError
+from shared.physics import PHYSICS_HELP
 
 
 def register(subparsers) -> None:
@@ -25,6 +26,7 @@ def register(subparsers) -> None:
     p.add_argument("--budget", default="paper", help="smoke or paper")
     p.add_argument("--llm", default="offline", help="litellm model string, or offline")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--physics", default="reference", help=PHYSICS_HELP)
     p.add_argument("--out", required=True, help="output folder (artifacts, LLM cache, the default database)")
     p.add_argument("--db", help="the run database: a SQLite path, sqlite:///PATH or postgresql+psycopg://USER@HOST/DB "
                                 "(default OUT/d2c.sqlite)")
@@ -51,7 +53,8 @@ def spec_from_args(args):
 
     try:
         return RunSpec(task=args.task, method=args.method, rounds=args.rounds, designs=args.designs,
-                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed)
+                       rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed,
+                       physics=args.physics)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise UsageError(f"--{first['loc'][0]}: {first['msg']}") from None
@@ -109,7 +112,7 @@ def run(args) -> int:
         else:
             run_id = new_run_id()
         say(f"run {run_id}: {spec.method.value} on {spec.task}, {spec.rounds} x {spec.designs} x {spec.rewards}, "
-            f"budget {spec.budget}, llm {spec.llm}, trainer {parts.trainer.mode}; database {parts.db.safe_url}")
+            f"budget {spec.budget}, physics {spec.physics}, llm {spec.llm}, trainer {parts.trainer.mode}; database {parts.db.safe_url}")
         try:
             outcome = run_in_foreground(parts, spec, run_id, resume=bool(args.resume), progress=progress)
         except RunBusy as exc:

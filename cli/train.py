@@ -14,6 +14,7 @@ from pathlib import Path
 
 from cli.args import parse_params, print_json, task_arg
 from cli.main import UsageError
+from shared.physics import PHYSICS_HELP
 
 
 def register(subparsers) -> None:
@@ -29,6 +30,7 @@ def register(subparsers) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one hyperparameter (JSON value), e.g. --set num_timesteps=4096; repeatable")
     p.add_argument("--seed", type=int, default=0, help="training and evaluation seed (recorded)")
+    p.add_argument("--physics", default="reference", help=PHYSICS_HELP)
     p.add_argument("--out", required=True, help="artifact directory (result.json is written last)")
     p.add_argument("--id", help="candidate id (default: <task>-seed<N>)")
     p.add_argument("--cache-dir", help="persistent JAX compilation cache (default: $D2C_JAX_CACHE_DIR or "
@@ -114,7 +116,8 @@ def run(args) -> int:
         raise UsageError(str(exc)) from None
     try:
         job = TrainingJob(candidate_id=args.id or f"{task.name}-seed{args.seed}", task=task.name, params=params,
-                          xml=xml, reward_source=reward, budget=budget, seed=args.seed, artifact_dir=args.out)
+                          xml=xml, reward_source=reward, budget=budget, seed=args.seed, artifact_dir=args.out,
+                          physics=args.physics)
     except ValidationError as exc:
         first = exc.errors()[0]
         raise UsageError(f"{'.'.join(str(p) for p in first['loc']) or 'job'}: {first['msg']}") from None

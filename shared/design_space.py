@@ -167,21 +167,32 @@ class DesignSpace(ABC):
                             f"length {length:.4g}")]
 
     # ---- MJCF ---------------------------------------------------------------------------------
+    # The task's physics profiles (shared.tasks.base.PhysicsSettings by name); set by each task module.
+    physics_profiles: dict = {}
+
+    def physics_settings(self, physics: str | None):
+        from shared.physics import DEFAULT_PHYSICS, check_physics
+
+        return self.physics_profiles[check_physics(physics or DEFAULT_PHYSICS)]
+
     @abstractmethod
-    def build(self, v: tuple[float, ...]) -> etree._Element:
-        """The <mujoco> element for a valid vector, before the initial-height rule."""
+    def build(self, v: tuple[float, ...], physics) -> etree._Element:
+        """The <mujoco> element for a valid vector under `physics` (PhysicsSettings), before the
+        initial-height rule."""
 
     def root_body(self, root: etree._Element) -> etree._Element:
         """The body whose position the initial-height rule shifts: every template's `torso`."""
         return root.find("worldbody/body[@name='torso']")
 
-    def to_xml(self, params: Sequence[object]) -> str:
-        """Validated, floor-placed MJCF text with an `init` keyframe holding the initial pose."""
-        return etree.tostring(self.to_tree(params), pretty_print=True, encoding="unicode")
+    def to_xml(self, params: Sequence[object], physics: str | None = None) -> str:
+        """Validated, floor-placed MJCF text with an `init` keyframe holding the initial pose, under
+        physics profile `physics` (None: the default, "reference")."""
+        return etree.tostring(self.to_tree(params, physics), pretty_print=True, encoding="unicode")
 
-    def to_tree(self, params: Sequence[object]) -> etree._Element:
+    def to_tree(self, params: Sequence[object], physics: str | None = None) -> etree._Element:
+        settings = self.physics_settings(physics)
         v = self.check(params)
-        root = self.build(v)
+        root = self.build(v, settings)
         lift = FLOOR_CLEARANCE - self._lowest_point(root)
         body = self.root_body(root)
         pos = [float(x) for x in body.get("pos", "0 0 0").split()]

@@ -34,7 +34,7 @@ def write_best(outcome: RunOutcome, best_dir: Path) -> Path:
     best = outcome.best
     task = get_task(outcome.spec.task)
     best_dir.mkdir(parents=True, exist_ok=True)
-    _write(best_dir / "design.xml", task.design_space.to_xml(best.params))
+    _write(best_dir / "design.xml", task.design_space.to_xml(best.params, outcome.spec.physics))
     _write(best_dir / "reward.py", best.reward_source if best.reward_source is not None else task.stock_reward_source())
     if best.artifact_dir and Path(best.artifact_dir).is_dir():
         for name in ("result.json", "policy.msgpack", "curve.json", "rollout.npz"):

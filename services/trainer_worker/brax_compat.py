@@ -13,6 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import shared.quiet_imports  # noqa: F401  (must run before brax and mujoco.mjx are imported)
+
+# isort: split
 import jax
 import jax.numpy as jp
 import numpy as np

@@ -1,6 +1,7 @@
 """Turn a job's design (parameter vector or MJCF text) into the XML to train, or refuse it.
 
-A parameter vector must pass the task's design space (bounds, geometry, healthy start). A raw
+A parameter vector must pass the task's design space (bounds, geometry, healthy start), and every
+design the physics stability screen (shared.stability: a short random-action rollout). A raw
 XML document is accepted only when MuJoCo compiles it and it has the task's topology: the same
 bodies, joints, actuators and geoms, in the same order (the task's observation, metrics and
 termination index them), the task's timestep, and an initial-pose keyframe (the environment
@@ -10,18 +11,25 @@ starts every episode from `key_qpos[0]`).
 from __future__ import annotations
 
 from services.trainer_worker.errors import CandidateRejected
+from shared.stability import screen_xml
 
 
-def design_xml(task, params: list[float] | None, xml: str | None) -> str:
+def design_xml(task, params: list[float] | None, xml: str | None, physics: str | None = None) -> str:
     if params is not None:
         issues = task.design_space.validate(params)
         if issues:
             raise CandidateRejected(
                 "design", f"invalid {task.name} design: " + "; ".join(f"{i.message} [rule {i.rule}]" for i in issues),
                 [i.model_dump() for i in issues])
-        return task.design_space.to_xml(params)
-    assert xml is not None
-    check_xml(task, xml)
+        xml = task.design_space.to_xml(params, physics)
+    else:
+        assert xml is not None
+        check_xml(task, xml)
+    unstable = screen_xml(task, xml)
+    if unstable:
+        raise CandidateRejected(
+            "design", f"unstable {task.name} design: " + "; ".join(f"{i.message} [rule {i.rule}]" for i in unstable),
+            [i.model_dump() for i in unstable])
     return xml
 
 

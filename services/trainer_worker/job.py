@@ -10,6 +10,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.trainer_worker.hyperparams import Budget, Hyperparams, resolve
+from shared.physics import DEFAULT_PHYSICS, check_physics
 from shared.rewards.report import CheckReport
 
 # Candidate ids name artifact folders and log lines: keep them to portable file-name characters.
@@ -40,6 +41,13 @@ class TrainingJob(BaseModel):
     artifact_dir: str
     # Per-candidate wall-clock limit for the pool (seconds); None: the pool's own limit.
     timeout_s: Annotated[float, Field(gt=0)] | None = None
+    # The physics profile a parameter design is built under (shared.physics); an `xml` design carries its own.
+    physics: str = DEFAULT_PHYSICS
+
+    @field_validator("physics")
+    @classmethod
+    def _known_physics(cls, v: str) -> str:
+        return check_physics(v)
 
     @field_validator("params")
     @classmethod
@@ -81,5 +89,6 @@ class TrainingJob(BaseModel):
             "reward_source": self.reward_source,
             "hyperparams": self.hyperparams().model_dump(),
             "seed": self.seed,
+            "physics": self.physics,
         }
         return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()

@@ -116,7 +116,7 @@ def run_batched(jobs: Sequence[TrainingJob], emit: Emit, *, width: int | None = 
     def progress(event) -> None:
         emit(ProgressMessage(event=event))
 
-    for (task_name, _), group in runner.groups_of(todo).items():
+    for (task_name, _, _), group in runner.groups_of(todo).items():
         try:
             table = runner.reward_table(get_task(task_name), group)
         except Exception:

@@ -9,6 +9,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import shared.quiet_imports  # noqa: F401  (must run before brax and mujoco.mjx are imported)
+
+# isort: split
 import flax.serialization
 import jax
 import jax.numpy as jp

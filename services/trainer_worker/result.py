@@ -122,6 +122,8 @@ class CandidateResult(BaseModel):
     reward_loaded_as: Literal["shipped", "checked"]
     algorithm: Literal["ppo", "sac"]
     budget_profile: str
+    # The physics profile the design was built under (shared.physics); older results predate it.
+    physics: str = "reference"
     overrides: dict[str, int | float | bool | str | None]
     hyperparameters: dict[str, int | float | bool | str | None]
     steps: StepCounts

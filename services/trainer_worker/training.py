@@ -78,7 +78,7 @@ def prepare_inputs(job: TrainingJob):
         hp = job.hyperparams()
     except HyperparamsError as exc:
         raise CandidateRejected("hyperparameters", str(exc)) from None
-    xml = design_xml(task, job.params, job.xml)
+    xml = design_xml(task, job.params, job.xml, job.physics)
     reward = load_reward(task, job.reward_source, job.reward_report)
     return task, hp, xml, reward
 
@@ -230,7 +230,7 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
     result = CandidateResult(
         candidate_id=job.candidate_id, task=task.name, fingerprint=fingerprint, seed=job.seed, params=job.params,
         xml_sha256=hashlib.sha256(xml.encode()).hexdigest(), reward_sha256=reward.sha256,
-        reward_is_stock=reward.is_stock, reward_loaded_as=reward.how, algorithm=hp.algorithm, budget_profile=job.budget.profile,
+        reward_is_stock=reward.is_stock, reward_loaded_as=reward.how, algorithm=hp.algorithm, budget_profile=job.budget.profile, physics=job.physics,
         overrides=dict(job.budget.overrides), hyperparameters=hp.model_dump(),
         steps=StepCounts(requested=hp.num_timesteps, actual=recorder.actual_steps, expected=expected),
         s=head.s, s_std=head.s_std, s_3d=head.s_3d, s_3d_std=head.s_3d_std, evaluation=summaries,

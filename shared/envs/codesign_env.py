@@ -44,8 +44,8 @@ class CoDesignEnv(PipelineEnv):
 
     @classmethod
     def from_design(cls, task: Task, params: Sequence[float], reward_fn: Callable | None = None,
-                    **kwargs) -> CoDesignEnv:
-        return cls(task, task.design_space.to_xml(params), reward_fn, **kwargs)
+                    physics: str | None = None, **kwargs) -> CoDesignEnv:
+        return cls(task, task.design_space.to_xml(params, physics), reward_fn, **kwargs)
 
     def with_model(self, sys, init_q: jax.Array | None = None, reward_fn: Callable | None = None) -> CoDesignEnv:
         """A shallow copy of this env with another compiled model (a Brax `System`, possibly traced, e.g. one

@@ -10,22 +10,33 @@ from lxml import etree
 
 from shared.design_space import FLOOR_CLEARANCE, DesignIssue, DesignSpace, Parameter, segment_length
 from shared.mjcf import floor_and_light, sub, tracking_camera, visual_assets
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profiles
 
 # Legs in stock order, with the sign pattern of their x/y offsets and the hinge joint numbers.
 LEGS = (
-    ("front_left_leg", +1, +1, 1, "left_leg_geom", "left_ankle_geom", "left_foot_geom"),
-    ("front_right_leg", -1, +1, 2, "right_leg_geom", "right_ankle_geom", "right_foot_geom"),
-    ("back_leg", -1, -1, 3, "back_leg_geom", "third_ankle_geom", "third_foot_geom"),
-    ("right_back_leg", +1, -1, 4, "rightback_leg_geom", "fourth_ankle_geom", "fourth_foot_geom"),
+    ("front_left_leg", +1, +1, 1, "left_leg_geom", "left_ankle_geom"),
+    ("front_right_leg", -1, +1, 2, "right_leg_geom", "right_ankle_geom"),
+    ("back_leg", -1, -1, 3, "back_leg_geom", "third_ankle_geom"),
+    ("right_back_leg", +1, -1, 4, "rightback_leg_geom", "fourth_ankle_geom"),
 )
+# The shin capsules end the legs (the reference has no foot spheres): their floor contacts are the feet's.
+SHIN_GEOMS = tuple(leg[5] for leg in LEGS)
 # The stock initial pose bends every ankle by 1 rad (Brax's init_qpos).
 ANKLE_INIT = 1.0
 HEALTHY_Z = (0.2, 1.0)
 
 
+# The reference: RK4 at 0.02 s (its model file), 5 frames, and its env class's run-time overrides (Newton,
+# 1 iteration, 4 line-search steps, Euler damping off); fast: explicit Euler, only the shins collide.
+ANT_PHYSICS = profiles(
+    PhysicsSettings(n_frames=5, timestep=0.02, iterations=1, ls_iterations=4, solver="Newton",
+                    disable_eulerdamp=True, integrator="RK4", contacts="all"),
+    integrator="Euler", contacts="feet")
+
+
 class AntDesignSpace(DesignSpace):
     task = "ant"
+    physics_profiles = ANT_PHYSICS
     parameters = (
         Parameter("p1", "torso sphere radius", "m", 0.05, 1.0),
         Parameter("p2", "leg attachment x-offset from the torso centre (hip capsule end)", "m", 0.05, 0.8),
@@ -36,20 +47,25 @@ class AntDesignSpace(DesignSpace):
         Parameter("p7", "shin segment y-extent from the thigh end", "m", 0.05, 1.5),
         Parameter("p8", "hip (attachment) capsule radius", "m", 0.01, 0.3),
         Parameter("p9", "thigh capsule radius", "m", 0.01, 0.3),
-        Parameter("p10", "shin capsule (and foot sphere) radius", "m", 0.01, 0.3),
+        Parameter("p10", "shin capsule radius", "m", 0.01, 0.3),
     )
     default = (0.25, 0.2, 0.2, 0.2, 0.2, 0.4, 0.4, 0.08, 0.08, 0.08)
     initial_joint_angles = {f"ankle_{n}": ANKLE_INIT * sx for _, sx, _, n, *_ in LEGS}
 
     @staticmethod
+    def ankle_axis(sx: int, sy: int) -> tuple[float, float, float]:
+        """The reference's fixed ankle axis, (-1, 1, 0) for the front-left and back-left legs and (1, 1, 0)
+        for the other two, whatever the thigh's direction (the stock model's, for its diagonal thighs)."""
+        return (float(-sx * sy), 1.0, 0.0)
+
+    @staticmethod
     def initial_drop(v: tuple[float, ...]) -> float:
         """How far below the torso centre the foot's lowest point sits in the initial pose.
 
-        The ankle hinge turns the shin about the horizontal axis perpendicular to the thigh, so the
-        foot drops by sin(1 rad) times the shin's component along the thigh, plus its radius.
+        Each ankle turns its shin (a, b) by 1 rad about the horizontal axis (-sx*sy, 1, 0)/sqrt(2): by
+        Rodrigues' formula the shin's end drops by (a + b) sin(1)/sqrt(2) on every leg, plus its radius.
         """
-        along = (v[3] * v[5] + v[4] * v[6]) / segment_length(v[3], v[4])
-        return along * math.sin(ANKLE_INIT) + v[9]
+        return (v[5] + v[6]) / math.sqrt(2.0) * math.sin(ANKLE_INIT) + v[9]
 
     def start_height(self, v: tuple[float, ...]) -> float:
         return max(v[0], v[7], v[8], self.initial_drop(v)) + FLOOR_CLEARANCE
@@ -70,15 +86,16 @@ class AntDesignSpace(DesignSpace):
                         f"shorten the shin (p6, p7) or shrink the radii (p1, p8..p10)"))
         return issues
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         r_torso, ax, ay, tx, ty, sx_, sy_, r_hip, r_thigh, r_shin = v
         root = etree.Element("mujoco", model="ant")
         sub(root, "compiler", angle="degree", coordinate="local", inertiafromgeom="true")
-        ANT.physics.add_option(root)
+        physics.add_option(root)
         default = sub(root, "default")
         sub(default, "joint", armature="1", damping="1", limited="true")
-        sub(default, "geom", contype="0", conaffinity="0", condim="3", density="5.0", friction="1 0.5 0.5",
-            rgba="0.4 0.33 0.26 1.0")
+        # As the reference: every geom collides with the floor (contype 1, conaffinity 0), margin 0.01.
+        sub(default, "geom", contype="1" if physics.all_collide else "0", conaffinity="0", condim="3",
+            density="5.0", friction="1 0.5 0.5", margin="0.01", rgba="0.4 0.33 0.26 1.0")
         visual_assets(root)
         world = sub(root, "worldbody")
         floor_and_light(world)
@@ -87,25 +104,22 @@ class AntDesignSpace(DesignSpace):
         sub(torso, "geom", name="torso_geom", pos="0 0 0", size=(r_torso,), type="sphere")
         sub(torso, "joint", armature="0", damping="0", limited="false", margin="0.01", name="root", pos="0 0 0",
             type="free")
-        for leg, sx, sy, n, thigh_geom, shin_geom, foot_geom in LEGS:
+        for leg, sx, sy, n, thigh_geom, shin_geom in LEGS:
             hip = (sx * ax, sy * ay, 0.0)
             thigh = (sx * tx, sy * ty, 0.0)
             shin = (sx * sx_, sy * sy_, 0.0)
-            # Ankle axis: horizontal, perpendicular to the thigh; the right-hand-side legs (x < 0)
-            # use the opposite axis and a negative range, exactly as the stock model writes them.
-            flip = float(sx)
-            norm = segment_length(tx, ty)
-            axis = (flip * -thigh[1] / norm, flip * thigh[0] / norm, 0.0)
-            ankle_range = "30 70" if flip > 0 else "-70 -30"
+            # The right-hand-side legs (x < 0) use a negative range, exactly as the reference writes them.
+            ankle_range = "30 70" if sx > 0 else "-70 -30"
             body = sub(torso, "body", name=leg, pos="0 0 0")
             sub(body, "geom", fromto=(0.0, 0.0, 0.0, *hip), name=f"aux_{n}_geom", size=(r_hip,), type="capsule")
             aux = sub(body, "body", name=f"aux_{n}", pos=hip)
             sub(aux, "joint", axis="0 0 1", name=f"hip_{n}", pos="0 0 0", range="-30 30", type="hinge")
             sub(aux, "geom", fromto=(0.0, 0.0, 0.0, *thigh), name=thigh_geom, size=(r_thigh,), type="capsule")
             lower = sub(aux, "body", pos=thigh)
-            sub(lower, "joint", axis=axis, name=f"ankle_{n}", pos="0 0 0", range=ankle_range, type="hinge")
-            sub(lower, "geom", fromto=(0.0, 0.0, 0.0, *shin), name=shin_geom, size=(r_shin,), type="capsule")
-            sub(lower, "geom", name=foot_geom, contype="1", pos=shin, size=(r_shin,), type="sphere", mass="0")
+            sub(lower, "joint", axis=self.ankle_axis(sx, sy), name=f"ankle_{n}", pos="0 0 0", range=ankle_range,
+                type="hinge")
+            sub(lower, "geom", fromto=(0.0, 0.0, 0.0, *shin), name=shin_geom, size=(r_shin,), type="capsule",
+                **({} if physics.all_collide else {"contype": "1"}))
         actuator = sub(root, "actuator")
         for n in (4, 1, 2, 3):  # the stock actuator order
             for joint in (f"hip_{n}", f"ankle_{n}"):
@@ -125,9 +139,7 @@ class AntTask(Task):
     description = ("make the ant quadruped run forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = AntDesignSpace()
-    # As the published code ran it: 5 frames of 0.02 s, Newton with 1 iteration and 4 line-search steps.
-    physics = PhysicsSettings(n_frames=5, timestep=0.02, iterations=1, ls_iterations=4, solver="Newton",
-                              disable_eulerdamp=True)
+    physics_profiles = ANT_PHYSICS
     episode_length = 450
     obs_fields = (
         ObsField(0, 1, "torso_z", "torso height above the floor (m)"),
@@ -152,15 +164,15 @@ class AntTask(Task):
         MetricSpec("angular_velocity", (3,), "torso angular velocity (wx, wy, wz) in the world frame (rad/s)"),
         MetricSpec("joint_angles", (8,), "hinge angles (rad), body order hip_1, ankle_1, ..., hip_4, ankle_4"),
         MetricSpec("joint_velocities", (8,), "hinge angular velocities (rad/s), same order"),
-        MetricSpec("foot_contact", (4,), "1.0 where a foot touches the floor: front-left, front-right, back-left, "
-                                         "back-right"),
+        MetricSpec("foot_contact", (4,), "1.0 where a leg's shin (its last segment) touches the floor: "
+                                         "front-left, front-right, back-left, back-right"),
     )
     root_z_qpos = 2
     render_azimuth = 135.0
     render_elevation = -25.0
     stock_xml = "ant.xml"
     published_best = (0.25, 0.45, 0.65, 0.4, 0.35, 0.3, 0.25, 0.14, 0.17, 0.13)
-    foot_geoms = ("left_foot_geom", "right_foot_geom", "third_foot_geom", "fourth_foot_geom")
+    foot_geoms = SHIN_GEOMS
 
     def observation(self, state) -> jax.Array:
         return jp.concatenate([state.q[2:], state.qd])

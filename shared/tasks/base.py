@@ -16,11 +16,18 @@ import jax
 import jax.numpy as jp
 
 from shared.design_space import DesignSpace
+from shared.physics import DEFAULT_PHYSICS, check_physics
 
 
 @dataclass(frozen=True)
 class PhysicsSettings:
-    """Simulator settings: `n_frames` physics steps of `timestep` seconds per environment step."""
+    """Simulator settings: `n_frames` physics steps of `timestep` seconds per environment step.
+
+    `iterations`, `ls_iterations`, `solver` None leave MuJoCo's defaults (Newton, 100, 50).
+    `contacts` says which robot geoms collide with the floor: "all" (every geom, as the reference's
+    model files write it) or "feet" (only the task's foot geoms, and the torsos that stock Brax lets
+    collide: the cheaper contact set of the fast profile).
+    """
 
     n_frames: int
     timestep: float
@@ -30,10 +37,17 @@ class PhysicsSettings:
     # Brax's MJX ant turns implicit Euler damping off; with it on, the ant's damped joints at large
     # steps make MJX blow up.
     disable_eulerdamp: bool = False
+    integrator: str = "Euler"
+    contacts: str = "all"
+    profile: str = DEFAULT_PHYSICS
 
     @property
     def dt(self) -> float:
         return self.n_frames * self.timestep
+
+    @property
+    def all_collide(self) -> bool:
+        return self.contacts == "all"
 
     def add_option(self, root) -> None:
         """Append the <option> element (with its <flag> child where needed) to an MJCF root."""
@@ -44,7 +58,7 @@ class PhysicsSettings:
             etree.SubElement(option, "flag", eulerdamp="disable")
 
     def option_attrs(self) -> dict[str, str]:
-        attrs = {"timestep": repr(self.timestep)}
+        attrs = {"timestep": repr(self.timestep), "integrator": self.integrator}
         if self.iterations is not None:
             attrs["iterations"] = str(self.iterations)
         if self.ls_iterations is not None:
@@ -52,6 +66,20 @@ class PhysicsSettings:
         if self.solver is not None:
             attrs["solver"] = self.solver
         return attrs
+
+    def summary(self) -> dict:
+        return {"profile": self.profile, "n_frames": self.n_frames, "timestep": self.timestep, "dt": self.dt,
+                "integrator": self.integrator, "solver": self.solver or "Newton",
+                "iterations": self.iterations if self.iterations is not None else 100,
+                "ls_iterations": self.ls_iterations if self.ls_iterations is not None else 50,
+                "eulerdamp": not self.disable_eulerdamp, "contacts": self.contacts}
+
+
+def profiles(reference: PhysicsSettings, **fast: object) -> dict[str, PhysicsSettings]:
+    """The task's two profiles: `reference`, and `fast` = reference with the `fast` overrides."""
+    from dataclasses import replace
+
+    return {"reference": reference, "fast": replace(reference, profile="fast", **fast)}
 
 
 @dataclass(frozen=True)
@@ -90,7 +118,8 @@ class Task(ABC):
     title: str
     description: str
     design_space: DesignSpace
-    physics: PhysicsSettings
+    # Every physics profile of the task; `physics` is the default one ("reference").
+    physics_profiles: dict[str, PhysicsSettings]
     episode_length: int
     obs_fields: tuple[ObsField, ...]
     metric_specs: tuple[MetricSpec, ...]
@@ -113,6 +142,14 @@ class Task(ABC):
     score_3d_includes_height: bool = True
 
     # ---- derived ------------------------------------------------------------------------------
+    @property
+    def physics(self) -> PhysicsSettings:
+        return self.physics_profiles[DEFAULT_PHYSICS]
+
+    def physics_for(self, profile: str | None = None) -> PhysicsSettings:
+        """The settings of physics profile `profile` (None: the default), or UnknownPhysics."""
+        return self.physics_profiles[check_physics(profile or DEFAULT_PHYSICS)]
+
     @property
     def obs_size(self) -> int:
         return self.obs_fields[-1].stop
@@ -156,7 +193,8 @@ class Task(ABC):
             "description": self.description,
             "parameters": self.design_space.schema(),
             "default": list(self.design_space.default),
-            "physics": {"n_frames": self.physics.n_frames, "timestep": self.physics.timestep, "dt": self.physics.dt},
+            "physics": {"n_frames": self.physics.n_frames, "timestep": self.physics.timestep, "dt": self.physics.dt,
+                        "profiles": {name: p.summary() for name, p in self.physics_profiles.items()}},
             "episode_length": self.episode_length,
             "observation": [{"start": f.start, "stop": f.stop, "name": f.name, "meaning": f.meaning}
                             for f in self.obs_fields],

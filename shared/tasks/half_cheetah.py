@@ -19,8 +19,10 @@ the body that owns the capsule; every hinge turns about the y axis:
 As in the stock model the cheetah weighs 14 kg whatever its shape: the stock's
 `settotalmass="14"` is written as one uniform geom density 14 kg / (total capsule volume), which
 gives the same masses and inertias (MuJoCo 4 deprecates `settotalmass`). Joint ranges, stiffness,
-damping, armature, gears, frictions, solver settings, contact flags (only the head, thighs and feet
-collide, with the floor) and Brax's custom numerics are the stock ones.
+damping, armature, gears, frictions and Brax's custom numerics are the stock ones. Physics: the
+reference profile is the reference's template (explicit Euler at 0.01 s, MuJoCo's default solver,
+every geom colliding with the floor); the fast profile keeps stock Brax's 4 solver iterations and
+its contact set (only the head, thighs and feet collide).
 
 Deviation. The stock model does not place its capsules on the joint chain: each leg capsule starts
 5-19 mm away from its own joint and ends up to 29 mm away from the next one, and the head starts
@@ -34,7 +36,8 @@ head moved) by up to 2.6 %, the leg bodies' principal inertias are unchanged (te
 bounds these differences). The stock torso starts at z = 0.7 m, its feet 76 mm above the floor;
 here the floor rule lowers every design until its lowest point is FLOOR_CLEARANCE above the floor.
 The reference template also widened the front joints' ranges (fthigh -1.5..0.8, fshin -1.2..1.1,
-ffoot -3.1..-0.3 rad) and made every geom collide; we keep the stock ranges and contact flags.
+ffoot -3.1..-0.3 rad); we keep the stock ranges (docs/deviations.md: the reference's ffoot range
+excludes the initial pose, 0 rad).
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ from lxml import etree
 
 from shared.design_space import DesignIssue, DesignSpace, Parameter, segment_length
 from shared.mjcf import floor_and_light, sub, tracking_camera, visual_assets
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profiles
 
 TOTAL_MASS = 14.0  # kg, the stock model's settotalmass
 
@@ -105,7 +108,14 @@ def capsule_volume(radius: float, length: float) -> float:
     return math.pi * radius * radius * length + 4.0 / 3.0 * math.pi * radius**3
 
 
+# The reference: 5 frames of 0.01 s, explicit Euler, MuJoCo's default solver (its env class overrides
+# nothing on MJX), every geom colliding; fast: stock Brax's 4 iterations and contact set.
+HALF_CHEETAH_PHYSICS = profiles(PhysicsSettings(n_frames=5, timestep=0.01, contacts="all"),
+                                iterations=4, contacts="feet")
+
+
 class HalfCheetahDesignSpace(DesignSpace):
+    physics_profiles = HALF_CHEETAH_PHYSICS
     task = "half_cheetah"
     parameters = (
         Parameter("p1", "torso back end x (back hip joint position), relative to the root", "m", -2.0, 2.0),
@@ -172,17 +182,18 @@ class HalfCheetahDesignSpace(DesignSpace):
             issues += self.radius_below_length(v, r, length, name)
         return issues
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         root = etree.Element("mujoco", model="cheetah")
         sub(root, "compiler", angle="radian", coordinate="local", inertiafromgeom="true")
         default = sub(root, "default")
         sub(default, "joint", armature=".1", damping=".01", limited="true", solimplimit="0 .8 .03",
             solreflimit=".02 1", stiffness="8")
-        sub(default, "geom", conaffinity="0", condim="3", contype="0", density=self.density(v),
+        sub(default, "geom", conaffinity="0", condim="3", contype="1" if physics.all_collide else "0",
+            density=self.density(v),
             friction=".4 .1 .1", solimp="0.0 0.8 0.01", solref="0.02 1", rgba="0.4 0.33 0.26 1.0")
         sub(default, "motor", ctrllimited="true", ctrlrange="-1 1")
         sub(root, "size", nstack="300000", nuser_geom="1")
-        HALF_CHEETAH.physics.add_option(root)
+        physics.add_option(root)
         root.find("option").set("gravity", "0 0 -9.81")
         custom = sub(root, "custom")
         for name, data in BRAX_CUSTOM:
@@ -198,7 +209,8 @@ class HalfCheetahDesignSpace(DesignSpace):
         sub(torso, "joint", armature="0", axis="0 1 0", damping="0", limited="false", name="rooty", pos="0 0 0",
             stiffness="0", type="hinge")
         sub(torso, "geom", fromto=(v[0], 0.0, 0.0, v[1], 0.0, 0.0), name="torso", size=(v[16],), type="capsule")
-        sub(torso, "geom", contype="1", fromto=(v[1], 0.0, 0.0, v[2], 0.0, v[3]), name="head", size=(v[17],),
+        sub(torso, "geom", **({} if physics.all_collide else {"contype": "1"}),
+            fromto=(v[1], 0.0, 0.0, v[2], 0.0, v[3]), name="head", size=(v[17],),
             type="capsule")
         for leg, hip_x in ((0, v[0]), (1, v[1])):
             parent, pos = torso, (hip_x, 0.0, 0.0)
@@ -209,7 +221,7 @@ class HalfCheetahDesignSpace(DesignSpace):
                 body = sub(parent, "body", name=name, pos=pos)
                 sub(body, "joint", axis="0 1 0", damping=damping, name=name, pos="0 0 0", range=joint_range,
                     stiffness=stiffness, type="hinge")
-                geom = {"contype": "1"} if collides else {}
+                geom = {"contype": "1"} if collides and not physics.all_collide else {}
                 sub(body, "geom", **geom, fromto=(0.0, 0.0, 0.0, *end), name=name, size=(v[18 + i],), type="capsule")
                 parent, pos = body, end
         actuator = sub(root, "actuator")
@@ -224,9 +236,7 @@ class HalfCheetahTask(Task):
     description = ("make the planar half-cheetah run forward, in the positive x direction, as fast and as far "
                    "as possible")
     design_space = HalfCheetahDesignSpace()
-    # As the published code ran it (and as stock Brax on MJX): 5 frames of 0.01 s, the stock
-    # 4 solver iterations; Brax's half_cheetah sets no MJX-specific solver flags.
-    physics = PhysicsSettings(n_frames=5, timestep=0.01, iterations=4)
+    physics_profiles = HALF_CHEETAH_PHYSICS
     episode_length = 400
     obs_fields = (
         ObsField(0, 1, "rootz", "torso height relative to its starting height (rootz slide, m); "

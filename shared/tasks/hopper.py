@@ -4,17 +4,23 @@ The parameters are the stock model's own construction lines (Gym's hopper was wr
 coordinates): p1..p4 are the world heights of the torso top, hip, knee and ankle on the vertical
 line x = 0, the foot is a horizontal capsule at ankle height from the heel x = p6 to the toe
 x = p5, and p7..p10 are the capsule radii of torso, thigh, leg and foot. The template keeps the
-stock body tree, names, joint axes and ranges, gears, frictions and Brax custom parameters; the
-root joints (rootx, rootz, rooty) sit at the torso capsule's centre, as in Brax's stock XML, so
-the torso height that the termination reads is that centre's height.
+stock body tree, names, joint axes and ranges, gears, frictions and Brax custom parameters; as in
+the reference's template, the torso frame and its root joints (rootx, rootz, rooty) sit at the
+torso top (p1), so the torso pitches about its top and the torso height that the termination and
+the observation read is the top's height.
 
 Deviation. The stock foot body's frame origin lies at an arbitrary point, (0.13, 0, 0) in world
 coordinates, left over from Gym's global-coordinate XML; here the foot body's origin is its
 joint, the ankle (0, 0, p4). Joint anchors, geom placements and orientations, masses and
 inertias are identical in the world frame, so the dynamics are the stock's; only the foot body's
 reported position `x.pos[3]`, which no metric reads, differs. The whole robot is also placed by
-the framework's floor rule, so the default torso centre starts at z = 1.212 (foot 2 mm above the
-floor) rather than the stock 1.25 (foot 40 mm above it).
+the framework's floor rule, so the default torso top starts at z = 1.412 (foot 2 mm above the
+floor) rather than the stock 1.45 (foot 40 mm above it).
+
+Physics (shared.tasks.base.PhysicsSettings): the reference profile is the reference's template,
+RK4 at 0.002 s with MuJoCo's default solver (its env class overrides nothing), every geom
+colliding (contype = conaffinity = 1, condim 1, margin 0.001); the fast profile integrates with
+explicit Euler, 4 solver iterations, and only the foot collides.
 """
 
 from __future__ import annotations
@@ -25,9 +31,9 @@ from lxml import etree
 
 from shared.design_space import FLOOR_CLEARANCE, DesignIssue, DesignSpace, Parameter
 from shared.mjcf import floor_and_light, sub, tracking_camera, visual_assets
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profiles
 
-# Stock Brax termination as the published code ran it: torso centre z in (0.7, 2) and |pitch| < 1.
+# Stock Brax termination as the published code ran it: torso (top) z in (0.7, 2) and |pitch| < 1.
 HEALTHY_Z = (0.7, 2.0)
 HEALTHY_PITCH = 1.0
 # Brax's hopper also ends the episode when any entry of (q[2:], qd) leaves (-100, 100): a blow-up guard.
@@ -41,6 +47,13 @@ OBS_VELOCITY_CLIP = 10.0
 HIP_RANGE = "-2.61799 0"
 KNEE_RANGE = "-2.61799 0"
 ANKLE_RANGE = "-0.785398 0.785398"
+
+
+# Reference: RK4 at 0.002 s, MuJoCo's default solver (Newton, 100 iterations, 50 line-search steps: the
+# reference's env class sets none), every geom colliding. Fast: Euler, 4 iterations, feet-only contacts.
+HOPPER_PHYSICS = profiles(
+    PhysicsSettings(n_frames=4, timestep=0.002, integrator="RK4", contacts="all"),
+    integrator="Euler", iterations=4, contacts="feet")
 
 
 def leg_chain_parameters(legs: str) -> tuple[Parameter, ...]:
@@ -65,14 +78,15 @@ class HopperDesignSpace(DesignSpace):
     """Vertical torso/thigh/leg chain and a horizontal foot; also the base of the walker's space."""
 
     task = "hopper"
+    physics_profiles = HOPPER_PHYSICS
     parameters = leg_chain_parameters("")
     default = (1.45, 1.05, 0.6, 0.1, 0.26, -0.13, 0.05, 0.05, 0.04, 0.06)
     healthy_z = HEALTHY_Z
 
     @staticmethod
-    def torso_centre(v: tuple[float, ...]) -> float:
-        """World z of the torso capsule's centre, where the root joints sit (before the floor rule)."""
-        return 0.5 * (v[0] + v[1])
+    def torso_pivot(v: tuple[float, ...]) -> float:
+        """World z of the torso frame, its top (p1), where the root joints sit (before the floor rule)."""
+        return v[0]
 
     @staticmethod
     def lowest_point(v: tuple[float, ...]) -> float:
@@ -84,8 +98,8 @@ class HopperDesignSpace(DesignSpace):
         return min(v[1] - v[6], v[2] - v[7], v[3] - v[8], v[3] - v[9])
 
     def start_height(self, v: tuple[float, ...]) -> float:
-        """Torso-centre height after the floor rule has lifted the lowest point to FLOOR_CLEARANCE."""
-        return self.torso_centre(v) - self.lowest_point(v) + FLOOR_CLEARANCE
+        """Torso-frame (top) height after the floor rule has lifted the lowest point to FLOOR_CLEARANCE."""
+        return self.torso_pivot(v) - self.lowest_point(v) + FLOOR_CLEARANCE
 
     def geometric_issues(self, v: tuple[float, ...]) -> list[DesignIssue]:
         # Within the bounds this cannot fire; it guards the rule should the bounds ever be widened.
@@ -122,19 +136,22 @@ class HopperDesignSpace(DesignSpace):
                   "shorten the leg (lower p2, p3 towards p4) or the torso (p1)")
         return [self._issue(
             1, v[1], "starts_healthy",
-            f"resting on the floor the torso centre would start at z = {z0:.3f} m (up to {z0 + RESET_NOISE:.3f} "
+            f"resting on the floor the torso top would start at z = {z0:.3f} m (up to {z0 + RESET_NOISE:.3f} "
             f"with reset noise), outside the {self.task}'s healthy range ({low:g}, {high:g}) m, so every episode "
             f"would end at once; {advice}")]
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         root = etree.Element("mujoco", model="hopper")
         sub(root, "compiler", angle="radian", autolimits="true")
         default = sub(root, "default", **{"class": "main"})
         sub(default, "joint", limited="true", armature="1", damping="1")
-        sub(default, "geom", contype="0", conaffinity="0", condim="3", solimp="0.8 0.8 0.01", margin="0.001",
-            material="geom", rgba="0.4 0.33 0.26 1.0")
+        # The reference's geom default: every geom collides (also with the others), frictionless among
+        # themselves (condim 1; the floor's condim 3 wins against it).
+        collide = "1" if physics.all_collide else "0"
+        sub(default, "geom", contype=collide, conaffinity=collide, condim="1" if physics.all_collide else "3",
+            solimp="0.8 0.8 0.01", solref="0.02 1", margin="0.001", material="geom", rgba="0.4 0.33 0.26 1.0")
         sub(default, "motor", ctrlrange="-.4 .4")
-        HOPPER.physics.add_option(root)
+        physics.add_option(root)
         add_brax_custom(root, {"constraint_limit_stiffness": "10000", "constraint_stiffness": "10000",
                                "constraint_ang_damping": "20", "constraint_vel_damping": "20", "vel_damping": "1",
                                "ang_damping": "-0.05", "spring_mass_scale": "1", "spring_inertia_scale": "1",
@@ -144,8 +161,9 @@ class HopperDesignSpace(DesignSpace):
         visual_assets(root)
         world = sub(root, "worldbody")
         floor_and_light(world, size="20 20 0.125")
+        foot = {} if physics.all_collide else {"contype": "1"}
         torso = add_torso(world, v, friction="0.9 0.005 0.0001")
-        add_leg(torso, v, "", friction="0.9 0.005 0.0001", foot_friction="2 0.005 0.0001")
+        add_leg(torso, v, "", friction="0.9 0.005 0.0001", foot_friction="2 0.005 0.0001", foot_attrs=foot)
         actuator = sub(root, "actuator")
         for joint in ("thigh_joint", "leg_joint", "foot_joint"):
             sub(actuator, "motor", ctrlrange="-1.0 1.0", gear="200.0", joint=joint)
@@ -160,8 +178,8 @@ def add_brax_custom(root: etree._Element, numerics: dict[str, str]) -> None:
 
 
 def add_torso(world: etree._Element, v: tuple[float, ...], friction: str, **geom_attrs: object) -> etree._Element:
-    """The torso body at its capsule's centre, with the planar root joints there (as Brax's stock XML)."""
-    zc = HopperDesignSpace.torso_centre(v)
+    """The torso body at the torso top, with the planar root joints there (as the reference's template)."""
+    zc = HopperDesignSpace.torso_pivot(v)
     torso = sub(world, "body", name="torso", pos=(0.0, 0.0, zc))
     sub(torso, "joint", name="rootx", pos="0 0 0", axis="1 0 0", limited="false", type="slide", armature="0",
         damping="0")
@@ -175,31 +193,33 @@ def add_torso(world: etree._Element, v: tuple[float, ...], friction: str, **geom
     return torso
 
 
-def add_leg(torso: etree._Element, v: tuple[float, ...], suffix: str, friction: str, foot_friction: str) -> None:
-    """Thigh, leg and foot bodies below the hip; `suffix` ("" or "_left") names the walker's legs."""
+def add_leg(torso: etree._Element, v: tuple[float, ...], suffix: str, friction: str, foot_friction: str,
+            geom_attrs: dict | None = None, foot_attrs: dict | None = None) -> None:
+    """Thigh, leg and foot bodies below the hip; `suffix` ("" or "_left") names the walker's legs.
+    `geom_attrs` go on the thigh and leg geoms, `foot_attrs` on the foot geom (contact flags)."""
     _, hip, knee, ankle, toe, heel, _, r_thigh, r_leg, r_foot = v
-    zc = HopperDesignSpace.torso_centre(v)
+    geom_attrs, foot_attrs = geom_attrs or {}, foot_attrs or {}
+    zc = HopperDesignSpace.torso_pivot(v)
     thigh = sub(torso, "body", name=f"thigh{suffix}", pos=(0.0, 0.0, hip - zc))
     sub(thigh, "joint", name=f"thigh{suffix}_joint", pos="0 0 0", axis="0 -1 0", range=HIP_RANGE)
     sub(thigh, "geom", name=f"thigh{suffix}_geom", fromto=(0.0, 0.0, 0.0, 0.0, 0.0, knee - hip), size=(r_thigh,),
-        type="capsule", friction=friction)
+        type="capsule", friction=friction, **geom_attrs)
     # The stock leg body's origin is the leg capsule's centre, with the knee joint above it.
     centre = 0.5 * (knee + ankle)
     leg = sub(thigh, "body", name=f"leg{suffix}", pos=(0.0, 0.0, centre - hip))
     sub(leg, "joint", name=f"leg{suffix}_joint", pos=(0.0, 0.0, knee - centre), axis="0 -1 0", range=KNEE_RANGE)
     sub(leg, "geom", name=f"leg{suffix}_geom", fromto=(0.0, 0.0, knee - centre, 0.0, 0.0, ankle - centre),
-        size=(r_leg,), type="capsule", friction=friction)
+        size=(r_leg,), type="capsule", friction=friction, **geom_attrs)
     foot = sub(leg, "body", name=f"foot{suffix}", pos=(0.0, 0.0, ankle - centre))
     sub(foot, "joint", name=f"foot{suffix}_joint", pos="0 0 0", axis="0 -1 0", range=ANKLE_RANGE)
     # Heel to toe, so that the capsule's z axis points backwards (-x), exactly as the stock quat does.
     sub(foot, "geom", name=f"foot{suffix}_geom", fromto=(heel, 0.0, 0.0, toe, 0.0, 0.0), size=(r_foot,),
-        type="capsule", contype="1", friction=foot_friction)
+        type="capsule", friction=foot_friction, **foot_attrs)
 
 
 class PlanarLegTask(Task):
     """What the hopper and the walker share: planar root (rootx, rootz, rooty), stock obs and terminations."""
 
-    physics = PhysicsSettings(n_frames=4, timestep=0.002, iterations=4)
     reset_noise_pos = RESET_NOISE
     reset_noise_vel = RESET_NOISE
     reset_vel_gaussian = False
@@ -253,11 +273,11 @@ def planar_metric_specs(joints: str, n_joints: int, feet: str, n_feet: int, heig
     return (
         MetricSpec("forward_reward", (), "stock forward term: torso x velocity (m/s)"),
         MetricSpec("healthy_reward", (), f"stock survival bonus: 1.0 per step (the episode ends when the torso "
-                                         f"centre leaves z in ({height[0]:g}, {height[1]:g}) m or |pitch| >= 1)"),
+                                         f"top leaves z in ({height[0]:g}, {height[1]:g}) m or |pitch| >= 1)"),
         MetricSpec("ctrl_cost", (), "stock control cost 0.001 * sum(action**2)"),
         MetricSpec("x_velocity", (), "torso velocity along x, forward (m/s)"),
         MetricSpec("z_velocity", (), "torso vertical velocity (m/s)"),
-        MetricSpec("torso_height", (), "torso centre height above the floor (m)"),
+        MetricSpec("torso_height", (), "torso top height above the floor (m): the torso frame's origin"),
         MetricSpec("pitch", (), "torso angle (rooty, rad): 0 upright, positive leans the torso forward (+x)"),
         MetricSpec("pitch_rate", (), "torso angular velocity about y (rad/s), the time derivative of pitch"),
         MetricSpec("up_z", (), "z-component of the torso's up axis, cos(pitch): 1 upright, 0 lying flat"),
@@ -273,7 +293,7 @@ def planar_obs_fields(joints: str, n_joints: int) -> tuple[ObsField, ...]:
     j = n_joints
     clip = f"clipped to [-{OBS_VELOCITY_CLIP:g}, {OBS_VELOCITY_CLIP:g}]"
     return (
-        ObsField(0, 1, "torso_z", "torso centre height above the floor (m)"),
+        ObsField(0, 1, "torso_z", "torso top height above the floor (m): the torso frame's origin"),
         ObsField(1, 2, "pitch", "torso angle (rooty, rad): 0 upright, positive leans forward (+x)"),
         ObsField(2, 2 + j, "joint_angles", f"hinge angles (rad): {joints}"),
         ObsField(2 + j, 3 + j, "x_velocity", f"torso x velocity (m/s), {clip}"),
@@ -292,6 +312,7 @@ class HopperTask(PlanarLegTask):
     description = ("make the one-legged hopper hop forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = HopperDesignSpace()
+    physics_profiles = HOPPER_PHYSICS
     episode_length = 800
     obs_fields = planar_obs_fields(HOPPER_JOINTS, 3)
     metric_specs = planar_metric_specs(HOPPER_JOINTS, 3, "the foot", 1, HEALTHY_Z)

@@ -34,16 +34,21 @@ from lxml import etree
 
 from shared.design_space import DesignIssue, DesignSpace, Parameter
 from shared.mjcf import floor_and_light, sub, tracking_camera, visual_assets
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profiles
 
 SEGMENTS = ("front (torso) segment", "mid segment", "back segment")
 FLUID_DENSITY = "4000"
 FLUID_VISCOSITY = "0.1"
-INTEGRATOR = "RK4"  # see "Deviation": explicit Euler diverges under the fluid drag of thin designs
+# RK4 in both profiles (see "Deviation": explicit Euler diverges under the fluid drag of thin designs).
+# Reference: 4 frames of 0.01 s, MuJoCo's default solver (the reference sets none); fast: stock Brax's
+# 8 iterations. Nothing collides in either.
+SWIMMER_PHYSICS = profiles(PhysicsSettings(n_frames=4, timestep=0.01, integrator="RK4", contacts="all"),
+                           iterations=8)
 
 
 class SwimmerDesignSpace(DesignSpace):
     task = "swimmer"
+    physics_profiles = SWIMMER_PHYSICS
     parameters = (
         Parameter("p1", "front (torso) segment length", "m", 0.1, 3.0),
         Parameter("p2", "mid segment length", "m", 0.1, 3.0),
@@ -62,17 +67,16 @@ class SwimmerDesignSpace(DesignSpace):
             issues += self.radius_below_length(v, 3 + k, v[k], segment)
         return issues
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         l_front, l_mid, l_back, r_front, r_mid, r_back = v
         root = etree.Element("mujoco", model="swimmer")
         sub(root, "compiler", angle="degree", coordinate="local", inertiafromgeom="true")
-        SWIMMER.physics.add_option(root)
+        physics.add_option(root)
         option = root.find("option")
         option.set("density", FLUID_DENSITY)
         option.set("viscosity", FLUID_VISCOSITY)
-        option.set("integrator", INTEGRATOR)
         default = sub(root, "default")
-        sub(default, "geom", conaffinity="0", condim="3", contype="0", material="geom", rgba="0.8 0.6 .4 1")
+        sub(default, "geom", conaffinity="0", condim="1", contype="0", material="geom", rgba="0.8 0.6 .4 1")
         sub(default, "joint", armature="0.1")
         visual_assets(root, texrepeat="30 30")
         world = sub(root, "worldbody")
@@ -104,9 +108,7 @@ class SwimmerTask(Task):
     description = ("make the three-link swimmer swim forward through the fluid, in the positive x direction, "
                    "as fast and as far as possible")
     design_space = SwimmerDesignSpace()
-    # As the published code ran it (4 frames of 0.01 s, RK4: see INTEGRATOR) with the stock 8 solver
-    # iterations; Brax's swimmer runs only on its generalized pipeline and sets no MJX-specific flags.
-    physics = PhysicsSettings(n_frames=4, timestep=0.01, iterations=8)
+    physics_profiles = SWIMMER_PHYSICS
     episode_length = 600
     obs_fields = (
         ObsField(0, 1, "heading", "torso (front segment) heading angle about z (rot hinge, rad); 0 faces +x"),

@@ -5,13 +5,16 @@ knee and ankle, the foot capsule from heel x = p6 to toe x = p5 at ankle height,
 torso, thigh, leg and foot; both legs share them, as in the stock model, where the legs overlap
 in the sagittal plane. The stock walker's foot runs from the ankle (x = 0) to x = 0.2, so its
 default is p5 = 0.2, p6 = 0.0; its radii are the hopper's. The template keeps the stock body
-tree, names, joint axes and ranges, gears, frictions (the left foot's 1.9 included) and Brax
-custom parameters; the torso, unlike the hopper's, collides with the floor.
+tree, names, joint axes and ranges, gears and Brax custom parameters; as the reference's template
+writes them, both feet have friction 1.9, every geom collides with the floor (contype 1,
+conaffinity 0: not with each other), and the torso frame sits at the torso top (see the hopper).
+Physics: reference RK4 at 0.002 s with MuJoCo's default solver; fast Euler, 4 iterations, and
+only the torso and the feet collide (stock Brax's contact set).
 
 Deviation. As in the hopper, each foot body's frame origin is its ankle joint rather than the
 stock's arbitrary (0.2, 0, 0) in world coordinates; anchors, geoms, masses and inertias are
 identical in the world frame, only `x.pos` of the two foot bodies, which no metric reads, differs.
-The floor rule starts the default torso centre at z = 1.212 instead of the stock 1.25.
+The floor rule starts the default torso top at z = 1.412 instead of the stock 1.45.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import jax.numpy as jp
 from lxml import etree
 
 from shared.mjcf import floor_and_light, sub, visual_assets
-from shared.tasks.base import MetricSpec
+from shared.tasks.base import MetricSpec, PhysicsSettings, profiles
 from shared.tasks.hopper import (
     HopperDesignSpace,
     PlanarLegTask,
@@ -33,25 +36,34 @@ from shared.tasks.hopper import (
     planar_obs_fields,
 )
 
-# Stock Brax walker termination: torso centre z in (0.8, 2) and |pitch| < 1 (no state-range guard).
+# Stock Brax walker termination: torso (top) z in (0.8, 2) and |pitch| < 1 (no state-range guard).
 HEALTHY_Z = (0.8, 2.0)
 # qd indices of the two ankle (foot) hinges: rootx, rootz, rooty, thigh, leg, foot, thigh_left, ...
 FOOT_DOFS = (5, 8)
 
 
+WALKER2D_PHYSICS = profiles(
+    PhysicsSettings(n_frames=4, timestep=0.002, integrator="RK4", contacts="all"),
+    integrator="Euler", iterations=4, contacts="feet")
+# Both feet of the reference's walker template (the stock model gave the right foot 0.9).
+FOOT_FRICTION = "1.9 0.1 0.1"
+
+
 class Walker2dDesignSpace(HopperDesignSpace):
     task = "walker2d"
+    physics_profiles = WALKER2D_PHYSICS
     parameters = leg_chain_parameters(", both legs")
     default = (1.45, 1.05, 0.6, 0.1, 0.2, 0.0, 0.05, 0.05, 0.04, 0.06)
     healthy_z = HEALTHY_Z
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         root = etree.Element("mujoco", model="walker2d")
         sub(root, "compiler", angle="radian", autolimits="true")
         default = sub(root, "default")
         sub(default, "joint", limited="true", armature="0.01", damping="0.1")
-        sub(default, "geom", contype="0", conaffinity="0", friction="0.7 0.1 0.1", rgba="0.4 0.33 0.26 1.0")
-        WALKER2D.physics.add_option(root)
+        sub(default, "geom", contype="1" if physics.all_collide else "0", conaffinity="0", friction="0.7 0.1 0.1",
+            rgba="0.4 0.33 0.26 1.0")
+        physics.add_option(root)
         add_brax_custom(root, {"constraint_limit_stiffness": "5000", "constraint_stiffness": "10000",
                                "constraint_ang_damping": "20", "vel_damping": "1", "ang_damping": "-0.05",
                                "spring_mass_scale": "0", "spring_inertia_scale": "1", "solver_maxls": "15",
@@ -60,8 +72,9 @@ class Walker2dDesignSpace(HopperDesignSpace):
         world = sub(root, "worldbody")
         floor_and_light(world, size="40 40 40")
         torso = add_torso(world, v, friction="0.9 0.1 0.1", contype="1")
-        add_leg(torso, v, "", friction="0.9 0.1 0.1", foot_friction="0.9 0.1 0.1")
-        add_leg(torso, v, "_left", friction="0.9 0.1 0.1", foot_friction="1.9 0.1 0.1")
+        foot = {} if physics.all_collide else {"contype": "1"}
+        add_leg(torso, v, "", friction="0.9 0.1 0.1", foot_friction=FOOT_FRICTION, foot_attrs=foot)
+        add_leg(torso, v, "_left", friction="0.9 0.1 0.1", foot_friction=FOOT_FRICTION, foot_attrs=foot)
         actuator = sub(root, "actuator")
         for joint in ("thigh_joint", "leg_joint", "foot_joint", "thigh_left_joint", "leg_left_joint",
                       "foot_left_joint"):
@@ -79,6 +92,7 @@ class Walker2dTask(PlanarLegTask):
     description = ("make the two-legged walker walk forward, in the positive x direction, as fast and as far as "
                    "possible without falling over")
     design_space = Walker2dDesignSpace()
+    physics_profiles = WALKER2D_PHYSICS
     episode_length = 1000
     obs_fields = planar_obs_fields(WALKER_JOINTS, 6)
     metric_specs = (

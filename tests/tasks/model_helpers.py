@@ -15,8 +15,9 @@ def stock_model_of(task) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(str(resources.files("brax") / "envs/assets" / task.stock_xml))
 
 
-def compiled_design(task, params) -> mujoco.MjModel:
-    return mujoco.MjModel.from_xml_string(task.design_space.to_xml(params))
+def compiled_design(task, params, physics: str | None = None) -> mujoco.MjModel:
+    """The compiled design under physics profile `physics` (None: the default, reference)."""
+    return mujoco.MjModel.from_xml_string(task.design_space.to_xml(params, physics))
 
 
 def names(model: mujoco.MjModel, kind: str, count: int) -> list[str]:

@@ -47,8 +47,10 @@ def test_default_vector_is_derived_from_the_stock_capsules(stock):
 
 
 def test_default_masses_and_sizes_equal_stock(stock):
+    # The fast profile is stock Brax's physics (4 iterations, only head, thighs and feet colliding);
+    # the reference profile's settings are pinned by tests/tasks/test_reference_physics.py.
     with mujoco_warnings() as caught:
-        model = compiled_design(TASK, DEFAULT)
+        model = compiled_design(TASK, DEFAULT, "fast")
     assert caught == []
     assert_stock_parts(model, stock)
     assert model.body_mass.sum() == pytest.approx(14.0, abs=1e-9)

@@ -100,10 +100,10 @@ def invalid_cases(v) -> dict[str, tuple[object, list[tuple[str, str]]]]:
         "zero-length foot": (v(p5=0.1, p6=0.1), [("p5", "foot_span")]),
         "torso radius >= torso": (v(p1=1.09), [("p7", "radius_lt_length")]),
         "thigh radius >= thigh": (v(p3=1.01), [("p8", "radius_lt_length")]),
-        # Torso centre 2.75 m above an ankle at 0.01: it would start at z = 2.802 > 2.
+        # Torso top 3 m, 3.05 m above the foot's lowest point (-0.05): it would start at z = 3.052 > 2.
         "starts too high": (v(p1=3.0, p2=2.5, p3=1.0, p4=0.01), [("p2", "starts_healthy")]),
-        # z0 = 1.997 is healthy, but the reset noise on the height may lift it to 2.002.
-        "reset noise lifts it out": (v(p1=2.2, p2=1.87), [("p2", "starts_healthy")]),
+        # z0 = 2.035 - 0.04 + 0.002 = 1.997 is healthy, but the reset noise on the height may lift it to 2.002.
+        "reset noise lifts it out": (v(p1=2.035), [("p2", "starts_healthy")]),
     }
 
 
@@ -127,17 +127,17 @@ MONOTONE_MESSAGE = Message({"p2": 1.5}, ("1.5", "1.45", "p1 > p2 > p3 > p4"))
 OBS_FIELD_NAMES = ("torso_z", "pitch", "joint_angles", "x_velocity", "z_velocity", "pitch_rate", "joint_velocities")
 
 HOPPER_CASE = LeggedCase(
-    task=HOPPER, stock_xml="hopper.xml", n_joints=3, healthy_z=(0.7, 2.0), legs={"": None}, moved_body_frames=("torso", "foot"),
+    task=HOPPER, stock_xml="hopper.xml", n_joints=3, healthy_z=(0.7, 2.0), legs={"": None}, moved_body_frames=("torso", "thigh", "foot"),
     invalid={
         **invalid_cases(_hop),
         "foot span reversed": (_hop(p5=-0.13, p6=0.26), [("p5", "foot_span")]),
         "leg radius >= leg": (_hop(p4=0.57), [("p9", "radius_lt_length")]),
         "foot radius >= foot": (_hop(p5=0.04, p6=-0.01), [("p10", "radius_lt_length")]),
-        # Torso centre 0.675 m above an ankle at 0.1: it would start at z = 0.637 < 0.7.
-        "starts too low": (_hop(p1=0.8, p2=0.55, p3=0.35), [("p2", "starts_healthy")]),
+        # Torso top 0.7 m, 0.66 m above the foot's lowest point (0.04): it would start at z = 0.662 < 0.7.
+        "starts too low": (_hop(p1=0.7, p2=0.55, p3=0.35), [("p2", "starts_healthy")]),
     },
     # The leg's radius 0.04 against its length 0.03.
-    messages=(Message(TOO_HIGH, ("2.802", "(0.7, 2)")), Message({"p4": 0.57}, ("0.03",), value=0.04)),
+    messages=(Message(TOO_HIGH, ("3.052", "(0.7, 2)")), Message({"p4": 0.57}, ("0.03",), value=0.04)),
     obs_size=11, obs_stops=(1, 2, 5, 6, 7, 8, 11),  # Brax's hopper: 5 positions (no rootx) + 6 velocities
     joints_text=HOPPER_JOINTS,
     terminations={**terminations((0.71, 0.7, 0.5)),
@@ -165,16 +165,17 @@ def compute_reward(obs, action, prev_action, dt, metrics):
 WALKER_CASE = LeggedCase(
     task=WALKER2D, stock_xml="walker2d.xml", n_joints=6, healthy_z=(0.8, 2.0),
     legs={"": "right", "_left": "left"},
-    moved_body_frames=("torso", "foot", "foot_left"),
+    moved_body_frames=("torso", "thigh", "foot", "thigh_left", "foot_left"),
     invalid={
         **invalid_cases(_walk),
         "foot span reversed": (_walk(p5=0.0, p6=0.2), [("p5", "foot_span")]),
         "leg radius >= leg": (_walk(p3=0.13), [("p9", "radius_lt_length")]),
         "foot radius >= foot": (_walk(p5=0.05), [("p10", "radius_lt_length")]),
-        # Torso centre 0.775 m above an ankle at 0.1: it would start at z = 0.737 < 0.8 (healthy for the hopper).
-        "starts too low": (_walk(p1=0.9, p2=0.65, p3=0.4), [("p2", "starts_healthy")]),
+        # Torso top 0.8 m, 0.76 m above the feet's lowest point: it would start at z = 0.762 < 0.8 (healthy for
+        # the hopper).
+        "starts too low": (_walk(p1=0.8, p2=0.65, p3=0.4), [("p2", "starts_healthy")]),
     },
-    messages=(Message(TOO_HIGH, ("2.802", "(0.8, 2)", "walker2d")),
+    messages=(Message(TOO_HIGH, ("3.052", "(0.8, 2)", "walker2d")),
               Message({"p3": 0.13}, ("0.03",), value=0.04)),  # the leg's radius 0.04 against its length 0.03
     obs_size=17, obs_stops=(1, 2, 8, 9, 10, 11, 17),  # Brax's walker2d: 8 positions (no rootx) + 9 velocities
     joints_text=WALKER_JOINTS,
@@ -213,7 +214,12 @@ def test_registry_returns_the_task(case):
 
 @pytest.mark.parametrize("case", TASKS)
 def test_default_reproduces_stock_masses_sizes_and_structure(case):
-    stock, model = stock_model_of(case.task), compiled_design(case.task, case.default)
+    # The fast profile keeps stock Brax's solver iterations and contact set; the reference profile's
+    # settings are pinned by test_reference_physics.py.
+    stock, model = stock_model_of(case.task), compiled_design(case.task, case.default, "fast")
+    expected_friction = stock.geom_friction.copy()
+    if case.task.name == "walker2d":  # the reference's right foot: 1.9, like the left (stock: 0.9)
+        expected_friction[stock.geom("foot_geom").id, 0] = 1.9
     assert_stock_parts(model, stock)
     # The stock's actuators are unnamed: they match by the joint each drives.
     assert [model.actuator(i).trnid[0] for i in range(model.nu)] == [stock.actuator(i).trnid[0]
@@ -222,17 +228,21 @@ def test_default_reproduces_stock_masses_sizes_and_structure(case):
                   "geom_contype", "geom_conaffinity", "geom_condim", "geom_type", "jnt_type", "jnt_axis",
                   "jnt_range", "jnt_limited", "dof_damping", "dof_armature", "actuator_gear",
                   "actuator_ctrlrange", "body_parentid", "numeric_data"):
-        np.testing.assert_allclose(getattr(model, field), getattr(stock, field), atol=1e-6, err_msg=field)
+        want = expected_friction if field == "geom_friction" else getattr(stock, field)
+        np.testing.assert_allclose(getattr(model, field), want, atol=1e-6, err_msg=field)
     assert (model.opt.timestep, model.opt.iterations, model.opt.solver) == (0.002, 4, stock.opt.solver)
     assert model.opt.ls_iterations == stock.opt.ls_iterations
 
 
 @pytest.mark.parametrize("case", TASKS)
 def test_default_geometry_equals_stock_in_the_world_frame(case):
-    """Body frames differ only at the feet (see the task module's Deviation); everything physical matches."""
+    """Body frames differ only at the torso (its frame at the top, as the reference's), the thighs (whose
+    offsets from the torso frame follow) and the feet (see the task module's Deviation); everything
+    physical matches."""
     stock, model = stock_model_of(case.task), compiled_design(case.task, case.default)
     s, m = posed(stock, keyframe=False), posed(model)
-    s_torso, m_torso = s.xpos[1], m.xpos[1]
+    torso_geom = stock.geom("torso_geom").id
+    s_torso, m_torso = s.geom_xpos[torso_geom], m.geom_xpos[torso_geom]  # the torso capsule's centre
     np.testing.assert_allclose(m.geom_xpos[1:] - m_torso, s.geom_xpos[1:] - s_torso, atol=1e-9)
     np.testing.assert_allclose(m.geom_xmat[1:], s.geom_xmat[1:], atol=1e-9)
     np.testing.assert_allclose(m.xanchor - m_torso, s.xanchor - s_torso, atol=1e-9)
@@ -240,8 +250,10 @@ def test_default_geometry_equals_stock_in_the_world_frame(case):
     differing = [stock.body(b).name for b in range(1, stock.nbody)
                  if not np.allclose(model.body_pos[b], stock.body_pos[b], atol=1e-9)]
     assert differing == list(case.moved_body_frames)
-    # The floor rule: the stock torso starts at 1.25 with the foot 0.04 above the floor, ours 0.002 above.
+    # The floor rule: the stock torso starts at 1.25 with the foot 0.04 above the floor, ours 0.002 above;
+    # the torso frame sits at the top, 0.2 m above the capsule's centre.
     assert m_torso[2] == pytest.approx(1.25 - 0.04 + FLOOR_CLEARANCE, abs=1e-12)
+    assert m.xpos[1, 2] == pytest.approx(1.45 - 0.04 + FLOOR_CLEARANCE, abs=1e-12)
 
 
 @pytest.mark.parametrize(("case", "leg"), LEGS)

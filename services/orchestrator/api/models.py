@@ -119,6 +119,7 @@ class RunSummary(BaseModel):
 
 class RunDetail(RunSummary):
     spec: dict[str, Any] = Field(description="the full run specification")
+    physics: str = Field(description="the physics profile its candidates train under (reference or fast)")
     best: BestCandidate | None
     best_per_round: list[RoundBest]
     llm_usage: LLMUsage
@@ -254,6 +255,7 @@ class CandidateDetail(CandidateSummary):
     parameter_names: list[str]
     design: dict[str, float]
     xml: str
+    physics: str = Field(description="the physics profile of its run: the one `xml` is built under")
     reward_code: str
     rationale: str
     critique: str

@@ -134,7 +134,8 @@ def run_detail(db: Database, run_id: str) -> m.RunDetail:
         best_out = m.BestCandidate(candidate_id=best.id, round=best.round, s=best.s, s_3d=_finite(best.s_3d),
                                    params=best.params, url=candidate_url(best.id))
     summary = run_summary(run)
-    return m.RunDetail(**summary.model_dump(), spec=run.spec, best=best_out, best_per_round=per_round,
+    return m.RunDetail(**summary.model_dump(), spec=run.spec, physics=run.spec.get("physics", "reference"),
+                       best=best_out, best_per_round=per_round,
                        llm_usage=m.LLMUsage(calls=totals.calls, cache_hits=totals.cache_hits,
                                             failed_tries=totals.failed_tries, tokens_in=totals.tokens_in,
                                             tokens_out=totals.tokens_out, cost_usd=totals.cost_usd),
@@ -276,14 +277,17 @@ def candidate_detail(db: Database, candidate_id: str, artifact_root: Path) -> m.
                                   first_attempt_ok=reward.first_attempt_ok if reward else stock,
                                   errors=list(reward.errors) if reward else [],
                                   check=check.model_dump(mode="json") if check is not None else None))
+    with db.read() as session:
+        spec = session.scalar(sa.select(Run.spec).where(Run.id == row.run_id)) or {}
+    physics = spec.get("physics", "reference")
     try:
-        xml = task.design_space.to_xml(row.params)
+        xml = task.design_space.to_xml(row.params, physics)
     except ValueError as exc:
         xml = f"<!-- this design cannot be built: {exc} -->"
     summary = candidate_summary(row)
     return m.CandidateDetail(
         **summary.model_dump(), task=task_name, parameter_names=task.design_space.names,
-        design=dict(zip(task.design_space.names, row.params, strict=False)), xml=xml,
+        design=dict(zip(task.design_space.names, row.params, strict=False)), xml=xml, physics=physics,
         reward_code=row.reward_source if row.reward_source is not None else task.stock_reward_source(),
         rationale=row.rationale, critique=row.critique, validation=validation,
         curve=_curve(artifact_root, row.artifact_dir),

@@ -16,6 +16,7 @@ from pydantic import BaseModel, StringConstraints, field_validator
 from services.llm_gateway import LLMRequest, Message, OutputSpec
 from services.orchestrator.engine.prompt_templates import judge_personas, render, task_text
 from shared.rewards.contract import contract_text
+from shared.stability import validate_design
 from shared.tasks.base import Task
 
 
@@ -42,9 +43,11 @@ def parameters_text(task: Task) -> str:
     return "\n".join(lines)
 
 
-def design_validator(task: Task) -> Callable[[DesignAnswer], list[str] | None]:
+def design_validator(task: Task, physics: str | None = None) -> Callable[[DesignAnswer], list[str] | None]:
+    """The design agent's validator: the design space's rules, then the stability screen under the run's
+    physics (shared.stability), so an unstable body is sent back for repair like any invalid one."""
     def check(answer: DesignAnswer) -> list[str] | None:
-        issues = task.design_space.validate(answer.parameters)
+        issues = validate_design(task, answer.parameters, physics)
         return [f"{i.param} = {i.value}: {i.message} [rule {i.rule}]" for i in issues] or None
 
     return check
@@ -59,8 +62,10 @@ class RequestFactory:
     """Builds every agent request of one run (task, seed, model and run id fixed)."""
 
     def __init__(self, task: Task, run_id: str, seed: int, model: str, design_repairs: int = 2,
-                 reward_repairs: int = 2, reward_validator: Callable[[str], list[str] | None] | None = None):
+                 reward_repairs: int = 2, reward_validator: Callable[[str], list[str] | None] | None = None,
+                 physics: str | None = None):
         self.task = task
+        self.physics = physics
         self.run_id = run_id
         self.seed = seed
         self.model = model
@@ -91,7 +96,7 @@ class RequestFactory:
 
     def _design_output(self) -> OutputSpec:
         repair = render("design_repair", errors="{error}")
-        return OutputSpec.for_json(DesignAnswer, validators=[design_validator(self.task)], repair_template=repair)
+        return OutputSpec.for_json(DesignAnswer, validators=[design_validator(self.task, self.physics)], repair_template=repair)
 
     def thesis(self, round_index: int, index: int, feedback: str | None, best: list[float] | None,
                best_score: float | None, archive: list[dict], role: str = "design") -> LLMRequest:

@@ -68,7 +68,7 @@ class Engine:
         task = get_task(spec.task)
         validator = (lambda source: self.reward_checks.check(spec.task, source)) if self.reward_checks else None
         factory = RequestFactory(task, run_id, spec.seed, spec.llm, spec.design_repairs, spec.reward_repairs,
-                                 reward_validator=validator)
+                                 reward_validator=validator, physics=spec.physics)
         return RoundSteps(RunState(spec=spec, run_id=run_id), factory, self.llm, self.trainer, self.store,
                           self.artifact_root, self.progress, self.should_stop)
 

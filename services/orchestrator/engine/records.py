@@ -9,6 +9,8 @@ from enum import StrEnum
 
 from pydantic import BaseModel, Field
 
+from shared.stability import is_stability_issue
+
 
 class DesignProposal(BaseModel):
     """A design from the design agent (thesis or synthesis), after validation and repair."""
@@ -72,6 +74,8 @@ class CandidateRecord(BaseModel):
     # Set when the design or the reward is the engine's fallback, not an agent's answer (docs/architecture.md,
     # "Fallbacks"): what was replaced and why.
     fallback: str | None = None
+    # The physics profile it was trained under (the run's; older records predate the field).
+    physics: str = "reference"
 
     @property
     def score(self) -> float:
@@ -106,6 +110,8 @@ class ReliabilityStats(BaseModel):
     design_proposals: int = 0
     design_first_attempt_ok: int = 0
     design_discarded: int = 0
+    # Proposals with an attempt refused by the physics stability screen (shared.stability), repaired or not.
+    design_unstable: int = 0
     candidates: int = 0
     candidates_failed: int = 0
     design_fallbacks: int = 0  # rounds whose every design was invalid: the archive's best or stock design stood in
@@ -115,6 +121,7 @@ class ReliabilityStats(BaseModel):
         self.design_proposals += 1
         self.design_first_attempt_ok += int(p.valid and p.attempts == 1)
         self.design_discarded += int(not p.valid)
+        self.design_unstable += int(any(is_stability_issue(e) for e in p.errors))
 
     def count_reward(self, r: RewardProposal) -> None:
         self.reward_programs += 1

@@ -7,6 +7,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from shared.physics import DEFAULT_PHYSICS, PHYSICS_HELP, check_physics
 from shared.tasks import TASK_NAMES
 
 
@@ -46,6 +47,7 @@ class RunSpec(BaseModel):
     top_k: Annotated[int, Field(ge=1, le=50, description="archive entries in the digest")] = 5
     design_repairs: Annotated[int, Field(ge=0, le=5)] = 2
     reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
+    physics: str = Field(DEFAULT_PHYSICS, description=PHYSICS_HELP)
 
     @field_validator("task")
     @classmethod
@@ -53,6 +55,11 @@ class RunSpec(BaseModel):
         if value not in TASK_NAMES:
             raise ValueError(f"unknown task {value!r}; choose one of: {', '.join(TASK_NAMES)}")
         return value
+
+    @field_validator("physics")
+    @classmethod
+    def _known_physics(cls, value: str) -> str:
+        return check_physics(value)
 
     @field_validator("budget")
     @classmethod

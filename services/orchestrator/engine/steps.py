@@ -279,11 +279,13 @@ class RoundSteps:
         return CandidateRecord(candidate_id=candidate_id(self.state.run_id, k, d.index, reward_index), round=k,
                                design_index=d.index, reward_index=reward_index, params=d.params,
                                rationale=d.description, reward_source=source,
-                               critique=critiques[d.index].text if d.index in critiques else "", fallback=fallback)
+                               critique=critiques[d.index].text if d.index in critiques else "", fallback=fallback,
+                               physics=self.spec.physics)
 
     def job_for(self, c: CandidateRecord) -> TrainingJob:
         return TrainingJob(candidate_id=c.candidate_id, task=self.spec.task, params=c.params,
                            reward_source=c.reward_source, budget=Budget(profile=self.spec.budget),
+                           physics=self.spec.physics,
                            seed=candidate_seed(self.spec.seed, c.round, c.design_index, c.reward_index),
                            artifact_dir=str(self.artifact_root / safe_name(self.state.run_id) / c.candidate_id))
 

@@ -245,6 +245,7 @@ def _reliability_section(run: RunData) -> Section:
         ["… valid at the first attempt", f"{stats.design_first_attempt_ok} "
                                          f"(rejection rate {pct(rates['design_rejection_rate'])})"],
         ["… discarded (still invalid after repairs)", str(stats.design_discarded)],
+        ["… refused by the physics stability screen (at some attempt)", str(stats.design_unstable)],
         ["Candidates trained", str(stats.candidates)],
         ["… failed in training", str(stats.candidates_failed)],
         ["Candidate discard rate", pct(rates["candidate_discard_rate"])],

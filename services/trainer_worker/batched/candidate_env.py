@@ -16,14 +16,16 @@ from functools import cache
 import jax
 
 from shared.envs.codesign_env import CoDesignEnv
+from shared.physics import DEFAULT_PHYSICS
 from shared.tasks import get_task
 
 
 @cache
-def template_env(task_name: str) -> CoDesignEnv:
-    """The task's default design with its stock reward: the structure every batch of the task shares."""
+def template_env(task_name: str, physics: str = DEFAULT_PHYSICS) -> CoDesignEnv:
+    """The task's default design with its stock reward under physics profile `physics`: the structure
+    every batch of the task and profile shares."""
     task = get_task(task_name)
-    return CoDesignEnv(task, task.design_space.to_xml(task.design_space.default))
+    return CoDesignEnv(task, task.design_space.to_xml(task.design_space.default, physics))
 
 
 def candidate_env(template: CoDesignEnv, sys, init_q: jax.Array, reward_fn) -> CoDesignEnv:

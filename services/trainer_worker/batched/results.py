@@ -126,7 +126,7 @@ def write_result(p: PreparedJob, out, *, curve_steps: list[int], reward_keys: tu
         candidate_id=job.candidate_id, task=task.name, fingerprint=p.fingerprint, seed=job.seed, params=job.params,
         xml_sha256=hashlib.sha256(p.xml.encode()).hexdigest(), reward_sha256=p.reward.sha256,
         reward_is_stock=p.reward.is_stock, reward_loaded_as=p.reward.how, algorithm=hp.algorithm,
-        budget_profile=job.budget.profile, overrides=dict(job.budget.overrides), hyperparameters=hp.model_dump(),
+        budget_profile=job.budget.profile, physics=job.physics, overrides=dict(job.budget.overrides), hyperparameters=hp.model_dump(),
         steps=StepCounts(requested=hp.num_timesteps, actual=steps, expected=hp.expected_env_steps()),
         s=head.s, s_std=head.s_std, s_3d=head.s_3d, s_3d_std=head.s_3d_std, evaluation=summaries,
         timing=TimingInfo(wall_time_s=time.perf_counter() - timing.started, train_time_s=train_time, eval_time_s=0.0,

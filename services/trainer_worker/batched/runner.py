@@ -59,6 +59,7 @@ from services.trainer_worker.hyperparams import Hyperparams, SACHyperparams
 from services.trainer_worker.job import TrainingJob
 from services.trainer_worker.result import CandidateResult
 from services.trainer_worker.reward_loading import LoadedReward, load_reward
+from shared.physics import DEFAULT_PHYSICS
 from shared.tasks import get_task
 
 # The jitted functions' names, as compile events report them (compile_count.CompileCounter).
@@ -112,7 +113,7 @@ def prepare_job(job: TrainingJob) -> PreparedJob:
     task, hp, xml, reward = training.prepare_inputs(job)
     component_keys(task, reward.fn)  # the reward traces with the task's shapes (else CandidateRejected)
     try:
-        common_structure([load_system(xml)], template_env(task.name).sys)
+        common_structure([load_system(xml)], template_env(task.name, job.physics).sys)
     except StructureMismatch as exc:
         raise CandidateRejected("design", str(exc).replace("design 0", "the design", 1)) from None
     return PreparedJob(job=job, task=task, hp=hp, xml=xml, reward=reward, fingerprint=job.fingerprint())
@@ -134,7 +135,7 @@ def check_batch(jobs: Sequence[TrainingJob], *, width: int | None = None,
         except CandidateRejected as exc:
             rejected[job.candidate_id] = exc
     limit = replay_limit(replay_limit_bytes)
-    for (task_name, hp), group in groups_of(prepared).items():
+    for (task_name, _, hp), group in groups_of(prepared).items():
         why = replay_memory_refusal(task_name, hp, width or len(group), limit)
         if why is not None:
             rejected.update({p.job.candidate_id: CandidateRejected("hyperparameters", why) for p in group})
@@ -142,11 +143,12 @@ def check_batch(jobs: Sequence[TrainingJob], *, width: int | None = None,
     return prepared, rejected
 
 
-def groups_of(prepared: Sequence[PreparedJob]) -> dict[tuple[str, Any], list[PreparedJob]]:
-    """Jobs that can share a program: same task, same resolved hyperparameters (in job order)."""
-    groups: dict[tuple[str, Any], list[PreparedJob]] = {}
+def groups_of(prepared: Sequence[PreparedJob]) -> dict[tuple[str, str, Any], list[PreparedJob]]:
+    """Jobs that can share a program: same task, same physics profile, same resolved hyperparameters
+    (in job order); keyed (task, physics, hyperparameters)."""
+    groups: dict[tuple[str, str, Any], list[PreparedJob]] = {}
     for p in prepared:
-        groups.setdefault((p.task.name, p.hp), []).append(p)
+        groups.setdefault((p.task.name, p.job.physics, p.hp), []).append(p)
     return groups
 
 
@@ -195,6 +197,7 @@ def _check_unique(jobs: Sequence[TrainingJob]) -> None:
 @dataclass(frozen=True)
 class ProgramKey:
     task: str
+    physics: str
     hp: Hyperparams
     reward_shas: tuple[str, ...]
     width: int
@@ -226,15 +229,15 @@ def clear_program_cache() -> None:
 
 
 def compiled_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: CandidateInputs,
-                     eval_batch: int | None = None) -> tuple[CompiledProgram, float]:
+                     eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS) -> tuple[CompiledProgram, float]:
     """The executable training `inputs`' width of candidates, and the seconds this call spent compiling it."""
     width = int(np.shape(inputs.seed)[0])
-    key = ProgramKey(task=task_name, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
+    key = ProgramKey(task=task_name, physics=physics, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
                      structure=jax.tree_util.tree_structure(inputs))
     if key in _PROGRAMS:
         return _PROGRAMS[key], 0.0
     start = time.perf_counter()
-    program, lowered = lower_program(task_name, hp, table, inputs, eval_batch)
+    program, lowered = lower_program(task_name, hp, table, inputs, eval_batch, physics)
     executable = lowered.compile()
     compile_s = time.perf_counter() - start
     _PROGRAMS[key] = CompiledProgram(key=key, program=program, table=table, executable=executable,
@@ -243,14 +246,14 @@ def compiled_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs
 
 
 def make_program(task_name: str, hp: Hyperparams, table: RewardTable,
-                 eval_batch: int | None = None) -> PPOProgram | SACProgram:
+                 eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS) -> PPOProgram | SACProgram:
     """The pure training function of the task's algorithm (PPO or SAC, as the hyperparameters say)."""
     program_type = PPOProgram if hp.algorithm == "ppo" else SACProgram
-    return program_type(template_env(task_name), hp, table, eval_batch=eval_batch)
+    return program_type(template_env(task_name, physics), hp, table, eval_batch=eval_batch)
 
 
 def lower_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: CandidateInputs,
-                  eval_batch: int | None = None):
+                  eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS):
     """(program, jax Lowered) of the batched trainer for these inputs' shapes (traced, not compiled).
 
     JAX's in-process trace caches are cleared first: lowered from warm caches, the same program
@@ -260,7 +263,7 @@ def lower_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: C
     jitted functions of the process are traced again on their next call.
     """
     jax.clear_caches()
-    program = make_program(task_name, hp, table, eval_batch)
+    program = make_program(task_name, hp, table, eval_batch, physics)
 
     # Two named functions, so that compile events tell the programs apart (PROGRAM_NAMES).
     def batched_ppo_train(inputs: CandidateInputs):
@@ -306,7 +309,7 @@ def batch_inputs(prepared: Sequence[PreparedJob], table: RewardTable, width: int
     if not 0 < len(prepared) <= width:
         raise ValueError(f"a chunk holds 1..width = {width} candidates, got {len(prepared)}")
     chunk = list(prepared) + [prepared[0]] * (width - len(prepared))
-    template = template_env(chunk[0].task.name).sys
+    template = template_env(chunk[0].task.name, chunk[0].job.physics).sys
     loaded = [load_system(p.xml) for p in chunk]
     return CandidateInputs(
         sys=stack_systems(common_structure(loaded, template)),
@@ -359,7 +362,7 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
         write_inputs(p)
         _emit(progress, p, "compiling", 0, started)
     with CompileCounter() as counter:  # only this program's events count (PROGRAM_NAMES), not small helpers
-        compiled, compile_s = compiled_program(task.name, hp, table, inputs, eval_batch)
+        compiled, compile_s = compiled_program(task.name, hp, table, inputs, eval_batch, chunk[0].job.physics)
         for p in chunk:
             _emit(progress, p, "training", 0, started)
         run_start = time.perf_counter()
@@ -384,7 +387,7 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
         _emit(progress, p, "writing", hp.expected_env_steps(), started)
         result = write_result(p, out, curve_steps=compiled.program.curve_steps(),
                               reward_keys=table.keys_of(table.index(p.reward.sha256)),
-                              template_env=template_env(task.name), timing=timing)
+                              template_env=template_env(task.name, p.job.physics), timing=timing)
         _emit(progress, p, "done", result.steps.actual, started)
         results.append(result)
     return results, diverged, timing
@@ -417,7 +420,7 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
     if groups:
         training.configure_compilation_cache(compilation_cache_dir)
         brax_compat.install()
-    for (task_name, _), group in groups.items():
+    for (task_name, _, _), group in groups.items():
         table = reward_table(get_task(task_name), group, reward_sources)
         w = width or len(group)
         for start in range(0, len(group), w):

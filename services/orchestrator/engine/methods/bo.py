@@ -7,6 +7,7 @@ from __future__ import annotations
 from services.orchestrator.engine import step_keys
 from services.orchestrator.engine.records import CandidateRecord, DesignProposal, RoundRecord
 from services.orchestrator.engine.steps import RoundSteps, candidate_id
+from shared.stability import validate_design
 from shared.tasks import get_task
 
 RANDOM_POINTS = 10
@@ -17,7 +18,8 @@ def run(steps: RoundSteps) -> None:
     from threadpoolctl import threadpool_limits
 
     spec = steps.spec
-    space = get_task(spec.task).design_space
+    task = get_task(spec.task)
+    space = task.design_space
     total = spec.rounds * spec.designs * spec.rewards
     optimizer = Optimizer([(p.low, p.high) for p in space.parameters], base_estimator="GP", acq_func="EI",
                           n_initial_points=min(RANDOM_POINTS, total), random_state=spec.seed)
@@ -41,7 +43,7 @@ def run(steps: RoundSteps) -> None:
                                              f"({'random' if k == 1 else 'GP Matérn-5/2 + EI'})"])
         designs, invalid = [], []
         for i, x in enumerate(points):
-            issues = space.validate(x)
+            issues = validate_design(task, x, spec.physics)  # the rules, then the stability screen
             proposal = DesignProposal(phase="bo", index=i, params=None if issues else x,
                                       errors=[j.message for j in issues], description="BO proposal")
             (invalid if issues else designs).append(proposal)
