@@ -32,9 +32,11 @@ system-deps:
 test-deps: system-deps
 	@$(call apt_install,$(BROWSER_PACKAGES))
 
+# A real D2C search small enough for a laptop CPU (docs/benchmarks.md: its time), ending in its report
+# (HTML with the rendered designs, learning curves and the archive) at demo-out/report/report.html.
 demo: install
-	$(VENV)/bin/d2c run --task ant --method d2c --rounds 2 --designs 2 --rewards 2 --budget smoke --llm offline \
-	  --seed 0 --trainer batched --out demo-out
+	$(VENV)/bin/d2c run --task swimmer --method d2c --rounds 1 --designs 4 --rewards 2 --budget smoke --llm offline \
+	  --seed 0 --trainer batched --physics reference --out demo-out --report demo-out/report
 
 # The everyday loop: every test not marked slow (each within tests/tier_limits.py's time limit).
 test: install test-deps
@@ -82,4 +84,4 @@ lock-llm-local: $(STAMP)
 	  -o requirements-llm-local-build.lock
 
 clean:
-	rm -rf $(VENV) .pytest_cache demo-out llm-local-out
+	rm -rf $(VENV) .pytest_cache demo-out rollouts-out llm-local-out

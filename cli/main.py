@@ -13,7 +13,7 @@ import sys
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.demo", "cli.stats",
+COMMAND_MODULES = ("cli.tasks", "cli.design", "cli.reward", "cli.train", "cli.run", "cli.rollouts", "cli.stats",
                    "cli.serve", "cli.worker", "cli.experiment", "cli.report", "cli.db", "cli.llm_local")
 
 

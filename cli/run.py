@@ -34,6 +34,8 @@ def register(subparsers) -> None:
     p.add_argument("--trainer", choices=["batched", "local"], default="batched",
                    help="batched (default): a round's same-task candidates (PPO or SAC) train in one compiled "
                         "program; local: one brax training per candidate (the reference path)")
+    p.add_argument("--report", metavar="DIR", help="when the run has finished, write its report (`d2c report`: HTML with "
+                                                  "the rendered designs, learning curves and the archive) to DIR")
     p.add_argument("--no-dry-run", action="store_true",
                    help="check reward programs statically only (faster; the trainer still refuses broken code)")
     p.set_defaults(handler=run)
@@ -131,4 +133,12 @@ def run(args) -> int:
     print(f"run id: {run_id} ({time.perf_counter() - started:.0f} s)")
     for name, path in paths.items():
         print(f"{name}: {path}")
+    if args.report:
+        import argparse
+
+        from cli import report
+
+        print(f"\nthe run's report (d2c report --run {run_id} --db {url} -o {args.report}):")
+        return report.run(argparse.Namespace(run=run_id, experiment=None, db=url, baseline_run=None,
+                                             zero_shot_run=None, no_render=False, out=args.report))
     return 0

@@ -245,7 +245,10 @@ def test_default_geometry_equals_stock_in_the_world_frame(case):
     s_torso, m_torso = s.geom_xpos[torso_geom], m.geom_xpos[torso_geom]  # the torso capsule's centre
     np.testing.assert_allclose(m.geom_xpos[1:] - m_torso, s.geom_xpos[1:] - s_torso, atol=1e-9)
     np.testing.assert_allclose(m.geom_xmat[1:], s.geom_xmat[1:], atol=1e-9)
-    np.testing.assert_allclose(m.xanchor - m_torso, s.xanchor - s_torso, atol=1e-9)
+    # The root joints (rootx, rootz, rooty) sit at the torso top, half the torso (0.2 m) above the stock's.
+    moved_roots = np.zeros_like(s.xanchor)
+    moved_roots[:3, 2] = (case.default[0] - case.default[1]) / 2
+    np.testing.assert_allclose(m.xanchor - m_torso, s.xanchor - s_torso + moved_roots, atol=1e-9)
     np.testing.assert_allclose(m.xipos[1:] - m_torso, s.xipos[1:] - s_torso, atol=1e-9)
     differing = [stock.body(b).name for b in range(1, stock.nbody)
                  if not np.allclose(model.body_pos[b], stock.body_pos[b], atol=1e-9)]
@@ -325,8 +328,8 @@ def test_invalid_designs_are_rejected_naming_parameter_and_rule(case, invalid, m
 
 @pytest.mark.parametrize("case", TASKS)
 def test_just_inside_the_healthy_start_is_accepted(case):
-    # z0 = 1.992; with the reset noise at most 1.997 < 2.
-    params = case.with_values(p1=2.2, p2=1.86)
+    # z0 = 2.03 - 0.04 + 0.002 = 1.992 (the torso top); with the reset noise at most 1.997 < 2.
+    params = case.with_values(p1=2.03)
     assert case.space.validate(params) == []
     assert case.space.start_height(tuple(params)) == pytest.approx(1.992)
 

@@ -1,7 +1,8 @@
-"""`d2c demo`: the richest end-to-end path on the embedded default (CPU, no LLM, no database).
+"""`d2c rollouts`: every task's stock-equivalent design rolled out under a random policy (CPU, no LLM, no database).
 
 For every task: build the stock-equivalent design, validate it, write its MJCF and a picture, roll
-it out in MJX with its stock reward under a random policy, and print S and S_3d.
+it out in MJX with its stock reward under a random policy, and print S and S_3d. (`make demo` is
+a real co-design search instead; this command was `d2c demo` before.)
 """
 
 from __future__ import annotations
@@ -10,11 +11,14 @@ import time
 from pathlib import Path
 
 from cli.args import print_json
+from shared.physics import PHYSICS_HELP
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="run the demo on the CPU (no LLM keys, no services)")
-    p.add_argument("--out", default="demo-out", help="output folder")
+    p = subparsers.add_parser("rollouts", help="roll every task's stock design out under a random policy (CPU, "
+                                               "no LLM keys, no services)")
+    p.add_argument("--out", default="rollouts-out", help="output folder")
+    p.add_argument("--physics", default="reference", help=PHYSICS_HELP)
     p.add_argument("--tasks", default="ant,half_cheetah,hopper,swimmer,walker2d", help="comma-separated tasks")
     p.add_argument("--steps", type=int, default=200, help="rollout steps per episode")
     p.add_argument("--envs", type=int, default=8, help="episodes per task")
@@ -35,12 +39,12 @@ def run(args) -> int:
         task = task_arg(name)
         params = task.design_space.default
         started = time.perf_counter()
-        (out / f"{name}.xml").write_text(task.design_space.to_xml(params))
+        (out / f"{name}.xml").write_text(task.design_space.to_xml(params, args.physics))
         try:
             picture = str(save_png(render_design(task, params), out / f"{name}.png"))
         except RenderError as exc:
             picture = f"(not rendered: {exc})"
-        env = CoDesignEnv.from_design(task, params)
+        env = CoDesignEnv.from_design(task, params, physics=args.physics)
         summary = rollout(env, random_policy(env.action_size), steps=args.steps, n_envs=args.envs)
         rows.append({"task": name, **summary.model_dump(), "seconds": time.perf_counter() - started,
                      "picture": picture})
