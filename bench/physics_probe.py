@@ -2,12 +2,12 @@
 
 For every task and variant, the trainer's own environment (CoDesignEnv: our observation, metrics,
 termination, stock reward) steps N worlds with random actions inside one jitted `lax.scan`; the
-figure is env steps/s after a warm-up (compile excluded). Variants edit the design's MJCF:
+figure is env steps/s after a warm-up (compile excluded). Variants:
 
-    ours       the model as shared/tasks builds it today
-    rk4        ours with integrator="RK4" (the reference's templates for ant, hopper, walker2d, swimmer)
-    contacts   ours with every robot geom colliding with the floor (contype/conaffinity 1, the reference's)
-    reference  rk4 + contacts
+    reference  the `reference` physics profile (the default; docs/physics.md)
+    fast       the `fast` profile
+    ref-euler  reference with explicit Euler   (what the integrator alone costs)
+    ref-feet   reference with the fast profile's contact set (what the contacts alone cost)
 
     python bench/physics_probe.py --tasks ant,hopper --worlds 4096,16384 --steps 200 --json-out probe.json
 
@@ -27,25 +27,22 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-VARIANTS = ("ours", "rk4", "contacts", "reference")
+VARIANTS = ("reference", "fast", "ref-euler", "ref-feet")
 
 
-def variant_xml(xml: str, variant: str) -> str:
+def variant_xml(task, params, variant: str) -> str:
     from lxml import etree
 
-    root = etree.fromstring(xml.encode())
-    if variant in ("rk4", "reference"):
-        option = root.find("option")
-        if option is None:
-            option = etree.SubElement(root, "option")
-        option.set("integrator", "RK4")
-    if variant in ("contacts", "reference"):
-        worldbody = root.find("worldbody")
-        for geom in worldbody.iter("geom"):
-            if geom.getparent() is not worldbody:  # the robot's geoms, not the floor
-                geom.set("contype", "1")
-                geom.set("conaffinity", "1")
-    return etree.tostring(root).decode()
+    if variant in ("reference", "fast"):
+        return task.design_space.to_xml(params, variant)
+    reference = etree.fromstring(task.design_space.to_xml(params, "reference").encode())
+    if variant == "ref-euler":
+        reference.find("option").set("integrator", "Euler")
+        return etree.tostring(reference).decode()
+    # ref-feet: the reference's options with the fast profile's geoms (contact flags)
+    fast = etree.fromstring(task.design_space.to_xml(params, "fast").encode())
+    fast.replace(fast.find("option"), reference.find("option"))
+    return etree.tostring(fast).decode()
 
 
 def measure(task, xml: str, worlds: int, steps: int) -> dict:
@@ -82,6 +79,24 @@ def measure(task, xml: str, worlds: int, steps: int) -> dict:
             "finite_worlds": int(finite), "done_fraction_last_step": float(done)}
 
 
+def measure_mujoco(task, xml: str, steps: int) -> dict:
+    """CPU MuJoCo, one world, random actions: microseconds per physics step (no JAX)."""
+    import mujoco
+    import numpy as np
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        data.ctrl[:] = rng.uniform(-1.0, 1.0, model.nu)
+        mujoco.mj_step(model, data, nstep=task.physics.n_frames)
+    run_s = time.perf_counter() - start
+    return {"engine": "mujoco-cpu", "worlds": 1, "steps": steps, "run_s": round(run_s, 3),
+            "us_per_physics_step": round(run_s / (steps * task.physics.n_frames) * 1e6, 1)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default="ant,half_cheetah,hopper,swimmer,walker2d")
@@ -89,6 +104,7 @@ def main(argv=None) -> int:
     parser.add_argument("--worlds", default="4096")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--json-out", default=None, help="append one JSON line per measurement here")
+    parser.add_argument("--mujoco", action="store_true", help="step CPU MuJoCo (one world) instead of MJX")
     args = parser.parse_args(argv)
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     import jax
@@ -101,11 +117,19 @@ def main(argv=None) -> int:
               "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
     for name in args.tasks.split(","):
         task = get_task(name)
-        xml = task.design_space.to_xml(task.design_space.default)
         for variant in args.variants.split(","):
-            for worlds in (int(w) for w in args.worlds.split(",")):
+            for worlds in [1] if args.mujoco else [int(w) for w in args.worlds.split(",")]:
                 try:
-                    row = {**header, "task": name, "variant": variant, **measure(task, variant_xml(xml, variant),
+                    if args.mujoco:
+                        xml = variant_xml(task, task.published_best, variant)
+                        row = {**header, "task": name, "variant": variant, "design": "published best",
+                               **measure_mujoco(task, xml, args.steps)}
+                        print(json.dumps(row), flush=True)
+                        if args.json_out:
+                            with open(args.json_out, "a") as f:
+                                f.write(json.dumps(row) + "\n")
+                        continue
+                    row = {**header, "task": name, "variant": variant, **measure(task, variant_xml(task, task.design_space.default, variant),
                                                                                  worlds, args.steps)}
                 except Exception as exc:  # one variant failing (e.g. a model MJX refuses) must not end the probe
                     row = {**header, "task": name, "variant": variant, "worlds": worlds,

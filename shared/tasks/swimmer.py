@@ -39,11 +39,10 @@ from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profi
 SEGMENTS = ("front (torso) segment", "mid segment", "back segment")
 FLUID_DENSITY = "4000"
 FLUID_VISCOSITY = "0.1"
-# RK4 in both profiles (see "Deviation": explicit Euler diverges under the fluid drag of thin designs).
-# Reference: 4 frames of 0.01 s, MuJoCo's default solver (the reference sets none); fast: stock Brax's
-# 8 iterations. Nothing collides in either.
-SWIMMER_PHYSICS = profiles(PhysicsSettings(n_frames=4, timestep=0.01, integrator="RK4", contacts="all"),
-                           iterations=8)
+# Reference: 4 frames of 0.01 s, RK4, MuJoCo's default solver (the reference sets none); nothing collides.
+# The fast profile is the same: explicit Euler diverges under the fluid drag of thin designs (see
+# "Deviation"), and stock Brax's 8 solver iterations were not measured faster (docs/physics.md).
+SWIMMER_PHYSICS = profiles(PhysicsSettings(n_frames=4, timestep=0.01, integrator="RK4", contacts="all"))
 
 
 class SwimmerDesignSpace(DesignSpace):
