@@ -84,10 +84,8 @@ def body_volume(task: Task, params: Sequence[float]) -> float:
         if model.geom_bodyid[g] == 0:
             continue
         r, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
-        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
-            # The ant's foot spheres sit inside the shin capsules' end caps: no extra volume.
-            if model.geom(g).name not in task.foot_geoms:
-                volume += (4.0 / 3.0) * math.pi * r**3
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:  # the ant's torso (it has no foot spheres)
+            volume += (4.0 / 3.0) * math.pi * r**3
         elif model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
             volume += math.pi * r**2 * 2.0 * half + (4.0 / 3.0) * math.pi * r**3
     return volume

@@ -22,6 +22,7 @@ def test_a_run_submitted_over_the_api_advances_to_succeeded_with_every_resource(
     assert run["progress"] == {"round": 2, "rounds": 2, "phase": "done", "candidates_done": 4,
                                "candidates_failed": 0, "candidate_budget": 4, "fraction": 1.0}
     assert run["spec"]["task"] == "swimmer" and run["executions"] == 1
+    assert run["physics"] == run["spec"]["physics"] == "reference"  # the default profile, recorded
 
     archive = client.get(f"/api/runs/{run_id}/archive").json()
     scores = [c["s"] for c in archive["candidates"]]
@@ -99,6 +100,7 @@ def test_polled_resources_answer_304_until_something_changes(make_service, clien
     ({"rounds": 0}, "rounds", "greater_than_equal"),
     ({"task": "octopus"}, "task", "literal_error"),
     ({"budget": "huge"}, "budget", "literal_error"),
+    ({"physics": "slow"}, "physics", "literal_error"),
     ({"method": "magic"}, "method", "enum"),
     ({"llm": "not a model"}, "llm", "string_pattern_mismatch"),
     ({"seed": -1}, "seed", "greater_than_equal"),

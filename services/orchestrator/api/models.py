@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from services.orchestrator.engine.spec import RunSpec
 from services.orchestrator.storage.states import CandidateState, RoundPhase, RunState
+from shared.physics import PHYSICS_HELP
 from shared.tasks import TASK_NAMES
 
 TaskName = Literal[TASK_NAMES]  # type: ignore[valid-type]
@@ -38,6 +39,7 @@ class RunCreate(RunSpec):
 
     task: TaskName = Field(description="the robot task")
     budget: Literal["smoke", "paper"] = Field(default="paper", description="training budget profile")
+    physics: Literal["reference", "fast"] = Field(default="reference", description=PHYSICS_HELP)
 
 
 class Progress(BaseModel):
