@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 
 from cli.args import parse_params, print_json, task_arg
+from cli.main import UsageError
+from shared.physics import PHYSICS_HELP
 
 
 def register(subparsers) -> None:
@@ -19,11 +21,13 @@ def register(subparsers) -> None:
     v = sub.add_parser("validate", help="exit 0 if valid, 2 if not")
     common(v)
     v.add_argument("--json", action="store_true", help="print {valid, errors} as one JSON object")
+    v.add_argument("--physics", default="reference", help="the profile the stability screen simulates: " + PHYSICS_HELP)
     v.set_defaults(handler=validate)
 
     x = sub.add_parser("xml", help="print the design's MuJoCo XML")
     common(x)
     x.add_argument("-o", "--output", help="write to FILE instead of stdout")
+    x.add_argument("--physics", default="reference", help=PHYSICS_HELP)
     x.set_defaults(handler=xml)
 
     r = sub.add_parser("render", help="draw the design at its initial pose as PNG")
@@ -40,14 +44,26 @@ def _report_invalid(task, issues) -> int:
     return 2
 
 
+def _physics(name: str) -> str:
+    from shared.physics import UnknownPhysics, check_physics
+
+    try:
+        return check_physics(name)
+    except UnknownPhysics as exc:
+        raise UsageError(f"--physics: {exc}") from None
+
+
 def _floats(params: list[object]) -> list[float]:
     """A validated vector as floats (validation guarantees finite numbers)."""
     return [float(v) for v in params]  # type: ignore[arg-type]
 
 
 def validate(args) -> int:
+    from shared.stability import validate_design
+
     task = task_arg(args.task)
-    issues = task.design_space.validate(parse_params(args.params))
+    physics = _physics(args.physics)
+    issues = validate_design(task, parse_params(args.params), physics)  # the rules, then the stability screen
     if args.json:
         print_json({"valid": not issues, "errors": [i.model_dump() for i in issues]})
     elif not issues:
@@ -63,7 +79,7 @@ def xml(args) -> int:
     issues = task.design_space.validate(params)
     if issues:
         return _report_invalid(task, issues)
-    text = task.design_space.to_xml(_floats(params))
+    text = task.design_space.to_xml(_floats(params), _physics(args.physics))
     if args.output:
         Path(args.output).write_text(text)
     else:
