@@ -16,7 +16,7 @@ force that Euler applies explicitly; at 0.01 s it diverges for light, thin desig
 best design's state turns non-finite within ten environment steps under Euler (MuJoCo and MJX
 alike), while RK4 runs it stably (test_swimmer). MJX offers no implicit integrator with fluid
 forces. RK4 does not make every design stable: some in-bounds designs with radii near 0.01 m still
-diverge.
+diverge; the stability screen (shared.stability) refuses them before training.
 
 The stock floor sits at z = -0.1 with the swimmer's body at z = 0, its radius-0.1 capsules just
 touching it. Here, by the floor rule every design follows, the floor is at z = 0 and the swimmer is
