@@ -13,6 +13,7 @@ from pathlib import Path
 
 from cli.main import UsageError
 from cli.progress_view import TrainingView
+from shared.physics import PHYSICS_HELP
 from shared.wording import count, shape
 
 
@@ -33,6 +34,7 @@ def register(subparsers) -> None:
     p.add_argument("--robustness", default="default",
                    help="perturbation profile of the robustness evaluation: default (the task's), off, dr-default, "
                         "dr-mild (shared/robustness.py)")
+    p.add_argument("--physics", default="reference", help=PHYSICS_HELP)
     p.add_argument("--out", required=True, help="output folder (artifacts, LLM cache, the default database)")
     p.add_argument("--db", help="the run database: a SQLite path, sqlite:///PATH or postgresql+psycopg://USER@HOST/DB "
                                 "(default OUT/d2c.sqlite)")
@@ -46,6 +48,8 @@ def register(subparsers) -> None:
     p.add_argument("--eta", type=int, default=2, help="successive halving: keep the top 1/eta at each rung")
     p.add_argument("--rungs", type=int, default=2,
                    help="successive halving: rungs before the full budget (budget/eta^rungs, ..., budget/eta)")
+    p.add_argument("--report", metavar="DIR", help="when the run has finished, write its report (`d2c report`: HTML with "
+                                                  "the rendered designs, learning curves and the archive) to DIR")
     p.add_argument("--no-dry-run", action="store_true",
                    help="check reward programs statically only (faster; the trainer still refuses broken code)")
     p.set_defaults(handler=run)
@@ -67,7 +71,8 @@ def spec_from_args(args):
         return RunSpec(task=args.task, method=args.method, rounds=args.rounds, designs=args.designs,
                        rewards=args.rewards, budget=args.budget, llm=args.llm, seed=args.seed,
                        select=args.select, robustness=args.robustness,
-                       schedule=args.schedule, halving_eta=args.eta, halving_rungs=args.rungs)
+                       schedule=args.schedule, halving_eta=args.eta, halving_rungs=args.rungs,
+                       physics=args.physics)
     except ValidationError as exc:
         first = exc.errors()[0]
         if not first["loc"]:
@@ -170,7 +175,7 @@ def run(args) -> int:
         else:
             run_id = new_run_id()
         say(f"run {run_id}: {spec.method.value} on {spec.task}, {shape(spec.rounds, spec.designs, spec.rewards, 'x')}, "
-            f"budget {spec.budget}, llm {spec.llm}, trainer {parts.trainer.mode}; database {parts.db.safe_url}")
+            f"budget {spec.budget}, physics {spec.physics}, llm {spec.llm}, trainer {parts.trainer.mode}; database {parts.db.safe_url}")
         if not args.resume:
             say(llm_estimate(parts, spec).line())
         try:
@@ -193,4 +198,12 @@ def run(args) -> int:
     print(f"run id: {run_id} ({time.perf_counter() - started:.0f} s)")
     for name, path in paths.items():
         print(f"{name}: {path}")
+    if args.report:
+        import argparse
+
+        from cli import report
+
+        print(f"\nthe run's report (d2c report --run {run_id} --db {url} -o {args.report}):")
+        return report.run(argparse.Namespace(run=run_id, experiment=None, db=url, baseline_run=None,
+                                             zero_shot_run=None, no_render=False, out=args.report))
     return 0

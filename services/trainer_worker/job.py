@@ -10,6 +10,7 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.trainer_worker.hyperparams import Budget, Hyperparams, resolve
+from shared.physics import DEFAULT_PHYSICS, check_physics
 from shared.rewards.report import CheckReport
 from shared.robustness import OFF as OFF_PROFILE
 from shared.robustness import PROFILES, ProfileError, profile_for
@@ -50,6 +51,13 @@ class TrainingJob(BaseModel):
     # boundary), keep the training state's checkpoint and report S there; a later job without it (same
     # fingerprint) continues from the checkpoint to the full budget. None: the full budget.
     stop_at_steps: Annotated[int, Field(ge=1)] | None = None
+    # The physics profile a parameter design is built under (shared.physics); an `xml` design carries its own.
+    physics: str = DEFAULT_PHYSICS
+
+    @field_validator("physics")
+    @classmethod
+    def _known_physics(cls, v: str) -> str:
+        return check_physics(v)
 
     @field_validator("params")
     @classmethod
@@ -105,6 +113,7 @@ class TrainingJob(BaseModel):
             "reward_source": self.reward_source,
             "hyperparams": self.hyperparams().model_dump(),
             "seed": self.seed,
+            "physics": self.physics,
         }
         profile = self.robustness_profile()
         # Absent when off, so a job without the evaluation keeps its earlier fingerprint.

@@ -33,6 +33,7 @@ from services.trainer_worker.batched.candidate_env import template_env
 from services.trainer_worker.batched.stacking import common_structure, initial_pose, load_system
 from services.trainer_worker.result import PolicyInfo, RobustnessSummary
 from shared.envs.codesign_env import SCORE_2D
+from shared.physics import DEFAULT_PHYSICS
 from shared.robustness import NoisyObservations, PerturbationProfile, draw, perturbed_systems
 
 KEY_ROBUSTNESS = 4  # evaluation.evaluation_key purpose (1-3 are the curve and the two final runs)
@@ -42,6 +43,7 @@ PERCENTILE = 10
 @dataclass(frozen=True)
 class _ProgramKey:
     task: str
+    physics: str
     episodes: int
     episode_length: int
     action_repeat: int
@@ -53,11 +55,12 @@ class _ProgramKey:
 _EXECUTABLES: dict[tuple, Any] = {}
 
 
-def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args) -> tuple[Any, float]:
+def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args,
+                physics: str = DEFAULT_PHYSICS) -> tuple[Any, float]:
     """(the compiled `run(perturbed_sys, init_q, params, keys) -> (S sums, fell)` of (M, N) episodes, seconds
     spent compiling it now): one executable per program key and argument structure, kept in this process."""
     models = int(np.shape(args[-1])[0])
-    key = _ProgramKey(task=task_name, episodes=hp.eval_episodes, episode_length=hp.episode_length,
+    key = _ProgramKey(task=task_name, physics=physics, episodes=hp.eval_episodes, episode_length=hp.episode_length,
                       action_repeat=hp.action_repeat, obs_noise=float(obs_noise), models=models,
                       policy=info.model_dump_json(exclude={"file"}))
     leaves, structure = jax.tree_util.tree_flatten(args)
@@ -65,7 +68,7 @@ def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args) ->
     if cache_key in _EXECUTABLES:
         return _EXECUTABLES[cache_key], 0.0
     start = time.perf_counter()
-    template = template_env(task_name)
+    template = template_env(task_name, physics)
     _, make_policy = policy_io._networks(info)
 
     def robustness_eval(perturbed, init_q, params, keys):
@@ -83,11 +86,11 @@ def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args) ->
 
 
 def evaluate_robustness(task_name: str, xml: str, hp, info: PolicyInfo, params, seed: int, s_nominal: float,
-                        profile: PerturbationProfile) -> RobustnessSummary:
+                        profile: PerturbationProfile, physics: str = DEFAULT_PHYSICS) -> RobustnessSummary:
     """The candidate's policy `params` ((normaliser, policy), what policy.msgpack holds) on the profile's M
     perturbed models of `xml`; `s_nominal` is its headline S, the denominator of the robustness ratio."""
     start = time.perf_counter()
-    template = template_env(task_name)
+    template = template_env(task_name, physics)
     system = load_system(xml)
     init_q = initial_pose(system)
     (system,) = common_structure([system], template.sys)
@@ -95,7 +98,7 @@ def evaluate_robustness(task_name: str, xml: str, hp, info: PolicyInfo, params, 
     stacked = perturbed_systems(system, perturbations)
     keys = jp.stack([evaluation.evaluation_key(seed, KEY_ROBUSTNESS, i) for i in range(perturbations.models)])
     args = (stacked, init_q, params, keys)
-    compiled, compile_s = _executable(task_name, hp, info, perturbations.obs_noise, args)
+    compiled, compile_s = _executable(task_name, hp, info, perturbations.obs_noise, args, physics)
     sums, fell = jax.device_get(compiled(stacked, init_q, params, keys))
     return summarize(profile, np.asarray(sums, np.float64), np.asarray(fell, np.float64), s_nominal,
                      [perturbations.describe(i) for i in range(perturbations.models)],

@@ -79,7 +79,7 @@ def prepare_inputs(job: TrainingJob):
         hp = job.hyperparams()
     except HyperparamsError as exc:
         raise CandidateRejected("hyperparameters", str(exc)) from None
-    xml = design_xml(task, job.params, job.xml)
+    xml = design_xml(task, job.params, job.xml, job.physics)
     reward = load_reward(task, job.reward_source, job.reward_report)
     return task, hp, xml, reward
 
@@ -246,7 +246,7 @@ def train_candidate(job: TrainingJob, progress: ProgressFn | None = None, *, res
     result = CandidateResult(
         candidate_id=job.candidate_id, task=task.name, fingerprint=fingerprint, seed=job.seed, params=job.params,
         xml_sha256=hashlib.sha256(xml.encode()).hexdigest(), reward_sha256=reward.sha256,
-        reward_is_stock=reward.is_stock, reward_loaded_as=reward.how, algorithm=hp.algorithm, budget_profile=job.budget.profile,
+        reward_is_stock=reward.is_stock, reward_loaded_as=reward.how, algorithm=hp.algorithm, budget_profile=job.budget.profile, physics=job.physics,
         overrides=dict(job.budget.overrides), hyperparameters=hp.model_dump(),
         steps=StepCounts(requested=hp.num_timesteps, actual=recorder.actual_steps, expected=expected),
         s=head.s, s_std=head.s_std, s_3d=head.s_3d, s_3d_std=head.s_3d_std, evaluation=summaries,
@@ -272,7 +272,7 @@ def robustness_of(job: TrainingJob, xml: str, hp, policy_info: PolicyInfo, infer
         return None
     from services.trainer_worker.robustness import evaluate_robustness
 
-    return evaluate_robustness(job.task, xml, hp, policy_info, inference, job.seed, s_nominal, profile)
+    return evaluate_robustness(job.task, xml, hp, policy_info, inference, job.seed, s_nominal, profile, job.physics)
 
 
 def rollout_npz(task_name: str, env: CoDesignEnv, hp, batch: evaluation.EpisodeBatch) -> bytes:

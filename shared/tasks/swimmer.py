@@ -16,7 +16,7 @@ force that Euler applies explicitly; at 0.01 s it diverges for light, thin desig
 best design's state turns non-finite within ten environment steps under Euler (MuJoCo and MJX
 alike), while RK4 runs it stably (test_swimmer). MJX offers no implicit integrator with fluid
 forces. RK4 does not make every design stable: some in-bounds designs with radii near 0.01 m still
-diverge.
+diverge; the stability screen (shared.stability) refuses them before training.
 
 The stock floor sits at z = -0.1 with the swimmer's body at z = 0, its radius-0.1 capsules just
 touching it. Here, by the floor rule every design follows, the floor is at z = 0 and the swimmer is
@@ -36,16 +36,20 @@ from lxml import etree
 
 from shared.design_space import DesignIssue, DesignSpace, Parameter
 from shared.mjcf import floor_and_light, sub, tracking_camera, visual_assets
-from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task
+from shared.tasks.base import MetricSpec, ObsField, PhysicsSettings, Task, profiles
 
 SEGMENTS = ("front (torso) segment", "mid segment", "back segment")
 FLUID_DENSITY = "4000"
 FLUID_VISCOSITY = "0.1"
-INTEGRATOR = "RK4"  # see "Deviation": explicit Euler diverges under the fluid drag of thin designs
+# Reference: 4 frames of 0.01 s, RK4, MuJoCo's default solver (the reference sets none); nothing collides.
+# The fast profile is the same: explicit Euler diverges under the fluid drag of thin designs (see
+# "Deviation"), and stock Brax's 8 solver iterations were not measured faster (docs/physics.md).
+SWIMMER_PHYSICS = profiles(PhysicsSettings(n_frames=4, timestep=0.01, integrator="RK4", contacts="all"))
 
 
 class SwimmerDesignSpace(DesignSpace):
     task = "swimmer"
+    physics_profiles = SWIMMER_PHYSICS
     parameters = (
         Parameter("p1", "front (torso) segment length", "m", 0.1, 3.0),
         Parameter("p2", "mid segment length", "m", 0.1, 3.0),
@@ -64,17 +68,16 @@ class SwimmerDesignSpace(DesignSpace):
             issues += self.radius_below_length(v, 3 + k, v[k], segment)
         return issues
 
-    def build(self, v: tuple[float, ...]) -> etree._Element:
+    def build(self, v: tuple[float, ...], physics: PhysicsSettings) -> etree._Element:
         l_front, l_mid, l_back, r_front, r_mid, r_back = v
         root = etree.Element("mujoco", model="swimmer")
         sub(root, "compiler", angle="degree", coordinate="local", inertiafromgeom="true")
-        SWIMMER.physics.add_option(root)
+        physics.add_option(root)
         option = root.find("option")
         option.set("density", FLUID_DENSITY)
         option.set("viscosity", FLUID_VISCOSITY)
-        option.set("integrator", INTEGRATOR)
         default = sub(root, "default")
-        sub(default, "geom", conaffinity="0", condim="3", contype="0", material="geom", rgba="0.8 0.6 .4 1")
+        sub(default, "geom", conaffinity="0", condim="1", contype="0", material="geom", rgba="0.8 0.6 .4 1")
         sub(default, "joint", armature="0.1")
         visual_assets(root, texrepeat="30 30")
         world = sub(root, "worldbody")
@@ -110,9 +113,7 @@ class SwimmerTask(Task):
     description = ("make the three-link swimmer swim forward through the fluid, in the positive x direction, "
                    "as fast and as far as possible")
     design_space = SwimmerDesignSpace()
-    # As the published code ran it (4 frames of 0.01 s, RK4: see INTEGRATOR) with the stock 8 solver
-    # iterations; Brax's swimmer runs only on its generalized pipeline and sets no MJX-specific flags.
-    physics = PhysicsSettings(n_frames=4, timestep=0.01, iterations=8)
+    physics_profiles = SWIMMER_PHYSICS
     episode_length = 600
     obs_fields = (
         ObsField(0, 1, "heading", "torso (front segment) heading angle about z (rot hinge, rad); 0 faces +x"),

@@ -163,7 +163,8 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
     archive = client.get(f"/api/runs/{run_id}/archive").json()
     for c in archive["candidates"]:
         video = client.get(f"/api/candidates/{c['id']}").json()["video"]
-        assert video["ok"] is True and video["frames"] == 7 and (video["width"], video["height"]) == (320, 240)
+        assert video["ok"] is True, video["error"]
+        assert video["frames"] == 7 and (video["width"], video["height"]) == (320, 240)
         clip = client.get(video["video_url"])
         assert clip.status_code == 200 and clip.headers["content-type"] == "video/mp4" and clip.content[4:8] == b"ftyp"
         thumb = client.get(video["thumbnail_url"])

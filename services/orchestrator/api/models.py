@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.orchestrator.engine.spec import RunSpec
 from services.orchestrator.llm_budget import LLMEstimate
 from services.orchestrator.storage.states import CandidateState, RoundPhase, RunState
+from shared.physics import PHYSICS_HELP
 from shared.tasks import TASK_NAMES
 
 TaskName = Literal[TASK_NAMES]  # type: ignore[valid-type]
@@ -39,6 +40,7 @@ class RunCreate(RunSpec):
 
     task: TaskName = Field(description="the robot task")
     budget: Literal["smoke", "paper"] = Field(default="paper", description="training budget profile")
+    physics: Literal["reference", "fast"] = Field(default="reference", description=PHYSICS_HELP)
 
 
 class Progress(BaseModel):
@@ -156,6 +158,7 @@ class TrainingProgress(BaseModel):
 
 class RunDetail(RunSummary):
     spec: dict[str, Any] = Field(description="the full run specification")
+    physics: str = Field(description="the physics profile its candidates train under (reference or fast)")
     best: BestCandidate | None
     best_per_round: list[RoundBest]
     llm_usage: LLMUsage
@@ -318,6 +321,7 @@ class CandidateDetail(CandidateSummary):
     parameter_names: list[str]
     design: dict[str, float]
     xml: str
+    physics: str = Field(description="the physics profile of its run: the one `xml` is built under")
     reward_code: str
     rationale: str
     critique: str

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from services.orchestrator.engine.selection import Selection
+from shared.physics import DEFAULT_PHYSICS, PHYSICS_HELP, check_physics
 from shared.robustness import ProfileError, profile_for
 from shared.tasks import TASK_NAMES
 
@@ -59,6 +60,7 @@ class RunSpec(BaseModel):
     halving_eta: Annotated[int, Field(ge=2, le=8, description="successive halving: keep the top 1/eta per rung")] = 2
     halving_rungs: Annotated[int, Field(ge=1, le=6, description="successive halving: rungs before the full "
                                                                 "budget (budget/eta^rungs ... budget/eta)")] = 2
+    physics: str = Field(DEFAULT_PHYSICS, description=PHYSICS_HELP)
 
     @field_validator("task")
     @classmethod
@@ -66,6 +68,11 @@ class RunSpec(BaseModel):
         if value not in TASK_NAMES:
             raise ValueError(f"unknown task {value!r}; choose one of: {', '.join(TASK_NAMES)}")
         return value
+
+    @field_validator("physics")
+    @classmethod
+    def _known_physics(cls, value: str) -> str:
+        return check_physics(value)
 
     @field_validator("budget")
     @classmethod

@@ -58,6 +58,7 @@ from services.trainer_worker.hyperparams import Hyperparams
 from services.trainer_worker.pool_result import PartialTraining
 from services.trainer_worker.result import CandidateResult
 from shared.envs.codesign_env import SCORE_2D
+from shared.physics import DEFAULT_PHYSICS
 
 # The jitted functions' names, as compile events report them (compile_count.CompileCounter).
 SEGMENT_PROGRAM_NAMES = {
@@ -88,16 +89,16 @@ def clear_segment_program_cache() -> None:
 
 
 def segment_programs(task_name: str, hp: Hyperparams, table: RewardTable, inputs,
-                     eval_batch: int | None = None) -> tuple[SegmentPrograms, float]:
+                     eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS) -> tuple[SegmentPrograms, float]:
     """The three executables for `inputs`' width, and the seconds this call spent compiling them."""
     width = int(np.shape(inputs.seed)[0])
-    key = ProgramKey(task=task_name, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
+    key = ProgramKey(task=task_name, physics=physics, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
                      structure=jax.tree_util.tree_structure(inputs))
     if key in _SEGMENT_PROGRAMS:
         return _SEGMENT_PROGRAMS[key], 0.0
     begun = time.perf_counter()
     jax.clear_caches()  # lowered cold, the modules are the same in every process (runner.lower_program)
-    program = make_program(task_name, hp, table, eval_batch)
+    program = make_program(task_name, hp, table, eval_batch, physics)
     start_name, segment_name, evaluate_name = SEGMENT_PROGRAM_NAMES[hp.algorithm]
 
     def start(inputs):
@@ -203,7 +204,7 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
         _emit(progress, p, "compiling", 0, started)
     start_names = SEGMENT_PROGRAM_NAMES[hp.algorithm]
     with CompileCounter() as counter:
-        programs, compile_s = segment_programs(task.name, hp, table, inputs, eval_batch)
+        programs, compile_s = segment_programs(task.name, hp, table, inputs, eval_batch, chunk[0].job.physics)
         program = programs.program
         epochs = program.epochs
         curve_steps = program.curve_steps()
@@ -285,7 +286,7 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
         _emit(progress, p, "writing", hp.expected_env_steps(), started)
         result = write_result(p, out, curve_steps=curve_steps[:len(c.curve)],
                               reward_keys=table.keys_of(table.index(p.reward.sha256)),
-                              template_env=template_env(task.name), timing=timing)
+                              template_env=template_env(task.name, p.job.physics), timing=timing)
         segments.clear_checkpoints(p.job.artifact_dir)  # result.json is the candidate's state from now on
         _emit(progress, p, "done", result.steps.actual, started)
         results.append(result)
