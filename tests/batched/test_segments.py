@@ -20,7 +20,7 @@ from services.trainer_worker.batched.segmented import SEGMENT_PROGRAM_NAMES, tra
 from services.trainer_worker.pool_result import PartialTraining
 from shared.tasks import get_task
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(2400)]  # three compilations: minutes on a loaded CPU
 
 TINY = {"episode_length": 32, "eval_episodes": 16}
 SAC_TINY = {"episode_length": 32, "eval_episodes": 16, "max_replay_size": 512}

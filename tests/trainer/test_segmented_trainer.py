@@ -17,7 +17,7 @@ from services.trainer_worker import artifacts
 from services.trainer_worker.batched import segments
 from services.trainer_worker.trainers import BatchedTrainer, TrainerSettings
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(2400)]  # three compilations: minutes on a loaded CPU
 TASK = "swimmer"
 
 
