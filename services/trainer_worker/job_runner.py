@@ -121,7 +121,7 @@ def run_batched(jobs: Sequence[TrainingJob], emit: Emit, *, width: int | None = 
 
     for (task_name, _), group in runner.groups_of(todo).items():
         try:
-            table = runner.reward_table(get_task(task_name), group)
+            table = runner.table_for(get_task(task_name), group)
         except Exception:
             log.warning("building the reward table of %s failed; training its %d jobs one by one:\n%s", task_name,
                         len(group), traceback.format_exc())

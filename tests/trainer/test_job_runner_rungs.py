@@ -79,3 +79,26 @@ def test_full_budget_jobs_without_checkpoints_take_the_one_shot_program(calls, s
 def test_a_step_target_must_be_positive(smoke_job, tmp_path):
     with pytest.raises(ValueError, match="stop_at_steps"):
         smoke_job("swimmer", 0, tmp_path / "x", stop_at_steps=0)
+
+
+def test_survivors_get_the_reward_table_their_checkpoints_were_written_with(monkeypatch, tmp_path):
+    import hashlib
+
+    seen = []
+    monkeypatch.setattr(runner, "reward_table", lambda task, group, reward_sources=None: seen.append(reward_sources))
+
+    def prepared(name, source, checkpoint=True):
+        folder = tmp_path / name
+        if checkpoint:
+            segments.write_checkpoint(folder, 1, "fp", {"x": [1.0]})
+            segments.write_reward_table(folder, ["a", "b", "c"])
+        reward = SimpleNamespace(sha256=hashlib.sha256(source.encode()).hexdigest())
+        return PreparedJob(job=SimpleNamespace(artifact_dir=str(folder)), task=None, hp=None, xml="", reward=reward,
+                           fingerprint="fp")
+
+    runner.table_for("task", [prepared("s0", "a"), prepared("s1", "c")])
+    assert seen[-1] == ["a", "b", "c"]  # the round's table: the same program as the earlier segments
+    runner.table_for("task", [prepared("s2", "a"), prepared("n0", "z", checkpoint=False)])
+    assert seen[-1] is None  # a job whose reward is not in the recorded table: the group's own table
+    runner.table_for("task", [prepared("n1", "a", checkpoint=False)])
+    assert seen[-1] is None

@@ -390,6 +390,22 @@ def train_chunk(chunk: Sequence[PreparedJob], table: RewardTable, width: int, ev
     return results, diverged, timing
 
 
+def table_for(task, group: Sequence[PreparedJob], reward_sources: Sequence[str] | None = None) -> RewardTable:
+    """reward_table, except that a group continuing checkpointed candidates (halving survivors) gets the reward
+    table their checkpoints were written with, when they agree on one that holds every job's reward: the
+    same program as their earlier segments, no new compilation, results equal to a straight run."""
+    if reward_sources is None:
+        from services.trainer_worker.batched.segments import read_reward_table, saved_segments
+
+        recorded = [read_reward_table(p.job.artifact_dir) for p in group if saved_segments(p.job.artifact_dir)]
+        recorded = [r for r in recorded if r is not None]
+        if recorded and all(r == recorded[0] for r in recorded):
+            shas = {slot_of(s, None).sha256 for s in recorded[0]}
+            if all(p.reward.sha256 in shas for p in group):
+                reward_sources = recorded[0]
+    return reward_table(task, group, reward_sources)
+
+
 def stops_of(group: Sequence[PreparedJob]) -> dict[int | None, list[PreparedJob]]:
     """A group's jobs by their `stop_at_steps` (halving rungs train separately from full-budget jobs)."""
     out: dict[int | None, list[PreparedJob]] = {}
@@ -440,7 +456,7 @@ def run_batch(jobs: Sequence[TrainingJob], progress: training.ProgressFn | None 
         training.configure_compilation_cache(compilation_cache_dir)
         brax_compat.install()
     for (task_name, _), group in groups.items():
-        table = reward_table(get_task(task_name), group, reward_sources)
+        table = table_for(get_task(task_name), group, reward_sources)
         w = width or len(group)
         for stop, same_stop in stops_of(group).items():
             for start in range(0, len(same_stop), w):

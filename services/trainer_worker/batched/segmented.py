@@ -200,6 +200,7 @@ def train_chunk_segmented(chunk: Sequence[PreparedJob], table: RewardTable, widt
     inputs = batch_inputs(chunk, table, width)
     for p in chunk:
         write_inputs(p)
+        segments.write_reward_table(p.job.artifact_dir, [slot.source for slot in table.slots])
         _emit(progress, p, "compiling", 0, started)
     start_names = SEGMENT_PROGRAM_NAMES[hp.algorithm]
     with CompileCounter() as counter:

@@ -135,6 +135,27 @@ def read_checkpoint(artifact_dir: str | os.PathLike, segment: int, fingerprint: 
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+REWARD_TABLE = "reward_table.json"
+
+
+def write_reward_table(artifact_dir: str | os.PathLike, sources: list[str]) -> None:
+    """The reward programs of the program that trains the candidate, in table order: a later call that continues
+    it (a halving rung's survivors, fewer of them) rebuilds the very program instead of a smaller one."""
+    from services.trainer_worker import artifacts
+
+    artifacts.atomic_write_json(checkpoint_dir(artifact_dir) / REWARD_TABLE, sources)
+
+
+def read_reward_table(artifact_dir: str | os.PathLike) -> list[str] | None:
+    import json
+
+    try:
+        value = json.loads((checkpoint_dir(artifact_dir) / REWARD_TABLE).read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, list) and all(isinstance(v, str) for v in value) else None
+
+
 def clear_checkpoints(artifact_dir: str | os.PathLike) -> None:
     for segment in saved_segments(artifact_dir):
         checkpoint_path(artifact_dir, segment).unlink(missing_ok=True)
