@@ -44,8 +44,14 @@ class PerturbationProfile:
     gear: tuple[float, float] = (0.8, 1.2)
     obs_noise: float = 0.01
     seed: int = 0
+    # Episodes per perturbed model; None: the evaluation protocol's N (the budget's eval_episodes). A lever
+    # for the evaluation's cost (M x N episodes), recorded in the result.
+    episodes: int | None = None
 
     def __post_init__(self):
+        if self.episodes is not None and self.episodes < 1:
+            raise ProfileError(f"profile {self.name!r}: episodes = {self.episodes} must be >= 1 (or None: the "
+                               "protocol's N)")
         if not 1 <= self.models <= 256:
             raise ProfileError(f"profile {self.name!r}: models = {self.models} must be between 1 and 256")
         for field in ("friction", "mass", "gear"):

@@ -53,11 +53,11 @@ class _ProgramKey:
 _EXECUTABLES: dict[tuple, Any] = {}
 
 
-def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args) -> tuple[Any, float]:
+def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, episodes: int, args) -> tuple[Any, float]:
     """(the compiled `run(perturbed_sys, init_q, params, keys) -> (S sums, fell)` of (M, N) episodes, seconds
     spent compiling it now): one executable per program key and argument structure, kept in this process."""
     models = int(np.shape(args[-1])[0])
-    key = _ProgramKey(task=task_name, episodes=hp.eval_episodes, episode_length=hp.episode_length,
+    key = _ProgramKey(task=task_name, episodes=episodes, episode_length=hp.episode_length,
                       action_repeat=hp.action_repeat, obs_noise=float(obs_noise), models=models,
                       policy=info.model_dump_json(exclude={"file"}))
     leaves, structure = jax.tree_util.tree_flatten(args)
@@ -71,8 +71,7 @@ def _executable(task_name: str, hp, info: PolicyInfo, obs_noise: float, args) ->
     def robustness_eval(perturbed, init_q, params, keys):
         def one(sys, k):
             env = NoisyObservations(template.with_model(sys, init_q), obs_noise)
-            evaluator = evaluation.PolicyEvaluator(env, make_policy, hp.eval_episodes, hp.episode_length,
-                                                   hp.action_repeat)
+            evaluator = evaluation.PolicyEvaluator(env, make_policy, episodes, hp.episode_length, hp.action_repeat)
             sums, _, fell, *_ = evaluator.build(make_policy)(params, k, jp.asarray(False))
             return sums[SCORE_2D], fell
 
@@ -95,7 +94,8 @@ def evaluate_robustness(task_name: str, xml: str, hp, info: PolicyInfo, params, 
     stacked = perturbed_systems(system, perturbations)
     keys = jp.stack([evaluation.evaluation_key(seed, KEY_ROBUSTNESS, i) for i in range(perturbations.models)])
     args = (stacked, init_q, params, keys)
-    compiled, compile_s = _executable(task_name, hp, info, perturbations.obs_noise, args)
+    episodes = profile.episodes or hp.eval_episodes
+    compiled, compile_s = _executable(task_name, hp, info, perturbations.obs_noise, episodes, args)
     sums, fell = jax.device_get(compiled(stacked, init_q, params, keys))
     return summarize(profile, np.asarray(sums, np.float64), np.asarray(fell, np.float64), s_nominal,
                      [perturbations.describe(i) for i in range(perturbations.models)],
