@@ -41,8 +41,15 @@ def _speed(ctx: JudgeContext) -> str:
     return "The morphology makes steady forward progress, indicating a task-capable gait."
 
 
+# Below this S_p10 / S (the robustness evaluation's ratio, seen by the stability judge) the gait counts as fragile.
+FRAGILE_ROBUSTNESS = 0.7
+
+
 def _stability(ctx: JudgeContext) -> str:
     observed = ctx.observed()
+    robustness = observed.get("robustness")
+    if robustness is not None and robustness < FRAGILE_ROBUSTNESS:
+        return "The gait loses much of its distance under perturbed friction, masses and gear, so it is fragile beyond this simulator."
     length = _first(observed, LENGTH_KEYS)
     limit = ctx.episode_limit or ctx.reference.get("episode_length")
     upright = _first(observed, UPRIGHT_KEYS)
