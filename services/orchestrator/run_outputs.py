@@ -48,11 +48,16 @@ def write_best(outcome: RunOutcome, best_dir: Path) -> Path:
 
 def archive_table(outcome: RunOutcome, limit: int = 20) -> str:
     rows = sorted(outcome.archive, key=lambda c: (-c.score, c.candidate_id))[:limit]
-    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S':>10} {'S_3d':>10}  state"]
+    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S':>10} {'S_3d':>10} {'S_p10':>10} {'robust':>6}  state"]
+
+    def cell(value: float | None, width: int, digits: int) -> str:
+        return f"{value:{width}.{digits}f}" if value is not None else f"{'-':>{width}}"
+
     for rank, c in enumerate(rows, start=1):
-        s = f"{c.s:10.1f}" if c.s is not None else f"{'-':>10}"
-        s3 = f"{c.s_3d:10.1f}" if c.s_3d is not None else f"{'-':>10}"
-        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {s} {s3}  {c.state.value}")
+        # S_p10 and robustness = S_p10 / S: the robustness evaluation (docs/evaluation.md), '-' without it.
+        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {cell(c.s, 10, 1)} {cell(c.s_3d, 10, 1)} "
+                     f"{cell(c.metrics.get('robust_s_p10'), 10, 1)} {cell(c.metrics.get('robustness'), 6, 2)}  "
+                     f"{c.state.value}")
     return "\n".join(lines)
 
 
