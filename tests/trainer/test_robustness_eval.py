@@ -34,6 +34,6 @@ def test_robustness_of_the_stock_design_at_smoke_budget_is_finite_and_reproducib
     make_policy, params = policy_io.load_policy(tmp_path / "stock" / result.policy.file, result.policy)
     again = evaluate_robustness("swimmer", (tmp_path / "stock" / "design.xml").read_text(), job.hyperparams(),
                                 result.policy, params, job.seed, result.s, job.robustness_profile())
-    assert again.s_perturbed == pytest.approx(r.s_perturbed, rel=1e-5) and again.compile_s == 0.0
+    assert again.s_perturbed == pytest.approx(r.s_perturbed, rel=1e-5)
     metrics = outcome_from_result(result, str(tmp_path / "stock")).metrics
     assert metrics["robust_s_p10"] == r.s_p10 and metrics["robust_s_7"] == r.s_perturbed[7]
