@@ -104,3 +104,22 @@ def test_noisy_observations_add_noise_of_the_profile_std_and_leave_the_state_alo
     assert int(second.pipeline_state) == 1  # the wrapped environment's own state goes on as before
     again = noisy.step(noisy.reset(jax.random.PRNGKey(3)), None)
     np.testing.assert_array_equal(np.asarray(again.obs), np.asarray(second.obs))  # a function of the reset key
+
+
+def test_d2c_run_takes_select_and_robustness_and_names_a_bad_combination():
+    import argparse
+
+    from cli.main import UsageError
+    from cli.run import register, spec_from_args
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["run", "--task", "hopper", "--out", "/tmp/x", "--select", "pareto",
+                              "--robustness", "dr-mild"])
+    spec = spec_from_args(args)
+    assert spec.select.value == "pareto" and spec.robustness == "dr-mild"
+    bad = parser.parse_args(["run", "--task", "hopper", "--out", "/tmp/x", "--select", "robust", "--robustness", "off"])
+    with pytest.raises(UsageError, match="select = robust needs the robustness evaluation"):
+        spec_from_args(bad)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--task", "hopper", "--out", "/tmp/x", "--select", "fastest"])
