@@ -55,14 +55,20 @@ def archive_table(outcome: RunOutcome, limit: int = 20) -> str:
     from shared.scoring import S_DEFINITION, near_untrained
 
     rows = sorted(outcome.archive, key=lambda c: (-c.score, c.candidate_id))[:limit]
-    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S ± std':>17} {'untrained':>9} {'S_3d':>10}  state"]
+    lines = [f"{'rank':>4}  {'candidate':<36} {'round':>5} {'S ± std':>17} {'untrained':>9} {'S_3d':>10} "
+             f"{'S_p10':>10} {'robust':>6}  state"]
+
+    def cell(value: float | None, width: int, digits: int) -> str:
+        return f"{value:{width}.{digits}f}" if value is not None else f"{'-':>{width}}"
+
     for rank, c in enumerate(rows, start=1):
         std, untrained = c.metrics.get("score_std"), c.metrics.get("score_untrained")
         s = "-" if c.s is None else f"{c.s:.1f}" + ("" if std is None else f" ± {std:.1f}")
-        s3 = f"{c.s_3d:10.1f}" if c.s_3d is not None else f"{'-':>10}"
-        u = f"{untrained:9.1f}" if untrained is not None else f"{'-':>9}"
         flag = "  ≈ untrained" if near_untrained(c.s, std, untrained) else ""
-        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {s:>17} {u} {s3}  {c.state.value}{flag}")
+        # S_p10 and robustness = S_p10 / S: the robustness evaluation (docs/evaluation.md), '-' without it.
+        lines.append(f"{rank:>4}  {c.candidate_id[-36:]:<36} {c.round:>5} {s:>17} {cell(untrained, 9, 1)} "
+                     f"{cell(c.s_3d, 10, 1)} {cell(c.metrics.get('robust_s_p10'), 10, 1)} "
+                     f"{cell(c.metrics.get('robustness'), 6, 2)}  {c.state.value}{flag}")
     best = outcome.best
     if best is not None and near_untrained(best.s, best.metrics.get("score_std"), best.metrics.get("score_untrained")):
         lines.append(f"warning: the best S ({best.s:.1f}) is within one standard deviation of its untrained policy's "
