@@ -634,7 +634,6 @@ async function runPage(runId, force) {
   // The importance estimate may take the server a while (its first one loads scikit-learn): it never holds up
   // the page; the last one known is shown and the page redraws when a new one arrives.
   const impPath = base + "/importance";
-  const imp = { data: cache.has(impPath) ? cache.get(impPath).data : null, changed: false };
   if (!state.importancePending) {
     state.importancePending = true;
     get(impPath).then((res) => {
@@ -647,7 +646,11 @@ async function runPage(runId, force) {
   // Follow the newest round until the user picks one.
   if (!state.roundPinned || !rounds.includes(state.round)) state.round = rounds.length ? rounds[rounds.length - 1] : null;
   const tr = state.round !== null ? await get(`${base}/rounds/${state.round}`) : { data: null, changed: false };
-  if (!force && !run.changed && !arch.changed && !tr.changed && !imp.changed) return false;
+  // Read after every await: a redraw the estimate's arrival asked for may have run meanwhile.
+  const known = cache.get(impPath);
+  const imp = { data: known ? known.data : null, etag: known ? known.etag : null };
+  if (!force && !run.changed && !arch.changed && !tr.changed && imp.etag === state.importanceShown) return false;
+  state.importanceShown = imp.etag;
   const u = r.llm_usage;
   const winners = new Set(r.best_per_round.map((b) => b.winner_id).filter(Boolean));
   const actions = h("span", { style: "float:right; display:flex; gap:8px" },
