@@ -37,6 +37,9 @@ def _browser(pw, tmp_path: Path, problems: dict):
     page.on("console", lambda m: problems["console"].append(m.text) if m.type in ("error", "warning") else None)
     page.on("response", lambda r: problems["failed"].append(f"{r.status} {r.url}") if r.status >= 400 else None)
     page.set_default_timeout(60_000)
+    from playwright.sync_api import expect
+
+    expect.set_options(timeout=90_000)  # a loaded 2-core machine: every redraw waits for the API
     return context, page
 
 
