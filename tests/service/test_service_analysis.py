@@ -169,6 +169,9 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
         thumb = client.get(video["thumbnail_url"])
         assert thumb.headers["content-type"] == "image/webp" and thumb.content[8:12] == b"WEBP"
     assert run["best"]["video"]["ok"] is True
+    files = {a["name"]: a for a in client.get(f"/api/candidates/{c['id']}").json()["artifacts"]}
+    assert files["rollout.mp4"]["kind"] == "video" and files["rollout.mp4"]["size_bytes"] == len(clip.content)
+    assert files["rollout.webp"]["kind"] == "thumbnail"
 
     # A candidate whose trainer left no rollout: the video fails, the candidate does not.
     trainer.rollouts = False

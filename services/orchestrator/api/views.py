@@ -148,6 +148,21 @@ def video_of(artifact_root: Path | None, c: Candidate) -> m.VideoOut | None:
                       thumbnail_url=f"{base}/{status.thumbnail}" if status.ok and status.thumbnail else None)
 
 
+def video_files(artifact_root: Path, c: Candidate) -> list[m.ArtifactInfo]:
+    """The rendered video's files (written after the candidate's artifacts were recorded), when they exist."""
+    from services.trainer_worker.rollout_video import THUMBNAIL, VIDEO
+
+    out = []
+    for name, kind in ((VIDEO, "video"), (THUMBNAIL, "thumbnail")):
+        try:
+            path = resolve_artifact(artifact_root, c.artifact_dir, name)
+        except (ArtifactMissing, ArtifactPathError):
+            continue
+        out.append(m.ArtifactInfo(name=name, kind=kind, size_bytes=path.stat().st_size,
+                                  url=f"{candidate_url(c.id)}/artifacts/{name}"))
+    return out
+
+
 def run_detail(db: Database, run_id: str, artifact_root: Path | None = None) -> m.RunDetail:
     with db.read() as session:
         run = _get_run(session, run_id)
@@ -364,6 +379,6 @@ def candidate_detail(db: Database, candidate_id: str, artifact_root: Path) -> m.
         reward_code=row.reward_source if row.reward_source is not None else task.stock_reward_source(),
         rationale=row.rationale, critique=row.critique, validation=validation,
         curve=_curve(artifact_root, row.artifact_dir),
-        artifacts=artifacts(db, candidate_id), video=video_of(artifact_root, row),
+        artifacts=artifacts(db, candidate_id) + video_files(artifact_root, row), video=video_of(artifact_root, row),
         created_at=row.created_at, started_at=row.started_at, finished_at=row.finished_at)
 
