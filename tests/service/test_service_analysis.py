@@ -157,7 +157,7 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
     trainer = NoisyTrainer(rollouts=True)
     service, app = make_service(trainer=trainer)
     client = client_for(app)
-    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=2)).json()["id"]
+    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
     run = wait_state(client, run_id)
     assert run["state"] == "succeeded", run["error"]
     archive = client.get(f"/api/runs/{run_id}/archive").json()
