@@ -152,10 +152,8 @@ def test_parameter_importance_says_why_there_is_no_estimate(sklearn_loaded):
     assert reason is None and ranked[0][0] == "b" and ranked[0][1] > 0.9
 
 
-def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_only_recorded(make_service,
-                                                                                           client_for):
-    trainer = NoisyTrainer(rollouts=True)
-    service, app = make_service(trainer=trainer)
+def test_each_trained_candidate_gets_a_video_after_training(make_service, client_for):
+    service, app = make_service(trainer=NoisyTrainer(rollouts=True))
     client = client_for(app)
     run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
     run = wait_state(client, run_id)
@@ -173,9 +171,11 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
     assert files["rollout.mp4"]["kind"] == "video" and files["rollout.mp4"]["size_bytes"] == len(clip.content)
     assert files["rollout.webp"]["kind"] == "thumbnail"
 
-    # A candidate whose trainer left no rollout: the video fails, the candidate does not.
-    trainer.rollouts = False
-    other = client.post("/api/runs", json=run_spec(rounds=1, designs=1, seed=1)).json()["id"]
+
+def test_a_candidate_without_a_rollout_gets_no_video_and_still_succeeds(make_service, client_for):
+    service, app = make_service(trainer=NoisyTrainer(rollouts=False))
+    client = client_for(app)
+    other = client.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
     assert wait_state(client, other)["state"] == "succeeded"
     c = client.get(f"/api/runs/{other}/archive").json()["candidates"][0]
     assert c["state"] == "succeeded"
