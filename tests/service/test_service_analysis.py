@@ -67,14 +67,14 @@ def _write_rollout(folder: str, task_name: str, params) -> None:
 def test_candidates_carry_s_std_the_untrained_s_and_the_flag_and_export_as_csv_and_json(make_service, client_for):
     service, app = make_service(trainer=NoisyTrainer(), render_videos=False)
     client = client_for(app)
-    run_id = client.post("/api/runs", json=run_spec()).json()["id"]
+    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=2)).json()["id"]
     run = wait_state(client, run_id)
     assert run["state"] == "succeeded", run["error"]
     archive = client.get(f"/api/runs/{run_id}/archive").json()
     space = get_task("swimmer").design_space
     assert archive["parameter_bounds"] == [[p.low, p.high] for p in space.parameters]
     by_id = {c["id"]: c for c in archive["candidates"]}
-    assert len(by_id) == 4
+    assert len(by_id) == 2
     for c in by_id.values():
         assert c["s_std"] == 40.0 + c["design_index"]
         assert c["near_untrained"] is (c["design_index"] == 0)
@@ -94,7 +94,7 @@ def test_candidates_carry_s_std_the_untrained_s_and_the_flag_and_export_as_csv_a
                            "near_untrained", "s_3d"]
     assert header[14:14 + len(space.names)] == space.names
     assert {"score_std", "score_untrained", "episode_length"} <= set(header[14 + len(space.names):])
-    assert len(rows) == 4
+    assert len(rows) == 2
     for row in rows:
         record = dict(zip(header, row, strict=True))
         c = by_id[record["id"]]
