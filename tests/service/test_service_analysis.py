@@ -67,14 +67,14 @@ def _write_rollout(folder: str, task_name: str, params) -> None:
 def test_candidates_carry_s_std_the_untrained_s_and_the_flag_and_export_as_csv_and_json(make_service, client_for):
     service, app = make_service(trainer=NoisyTrainer(), render_videos=False)
     client = client_for(app)
-    run_id = client.post("/api/runs", json=run_spec()).json()["id"]
+    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=2)).json()["id"]
     run = wait_state(client, run_id)
     assert run["state"] == "succeeded", run["error"]
     archive = client.get(f"/api/runs/{run_id}/archive").json()
     space = get_task("swimmer").design_space
     assert archive["parameter_bounds"] == [[p.low, p.high] for p in space.parameters]
     by_id = {c["id"]: c for c in archive["candidates"]}
-    assert len(by_id) == 4
+    assert len(by_id) == 2
     for c in by_id.values():
         assert c["s_std"] == 40.0 + c["design_index"]
         assert c["near_untrained"] is (c["design_index"] == 0)
@@ -94,7 +94,7 @@ def test_candidates_carry_s_std_the_untrained_s_and_the_flag_and_export_as_csv_a
                            "near_untrained", "s_3d"]
     assert header[14:14 + len(space.names)] == space.names
     assert {"score_std", "score_untrained", "episode_length"} <= set(header[14 + len(space.names):])
-    assert len(rows) == 4
+    assert len(rows) == 2
     for row in rows:
         record = dict(zip(header, row, strict=True))
         c = by_id[record["id"]]
@@ -152,12 +152,10 @@ def test_parameter_importance_says_why_there_is_no_estimate(sklearn_loaded):
     assert reason is None and ranked[0][0] == "b" and ranked[0][1] > 0.9
 
 
-def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_only_recorded(make_service,
-                                                                                           client_for):
-    trainer = NoisyTrainer(rollouts=True)
-    service, app = make_service(trainer=trainer)
+def test_each_trained_candidate_gets_a_video_after_training(make_service, client_for):
+    service, app = make_service(trainer=NoisyTrainer(rollouts=True))
     client = client_for(app)
-    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=2)).json()["id"]
+    run_id = client.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
     run = wait_state(client, run_id)
     assert run["state"] == "succeeded", run["error"]
     archive = client.get(f"/api/runs/{run_id}/archive").json()
@@ -170,10 +168,15 @@ def test_each_trained_candidate_gets_a_video_after_training_and_a_failure_is_onl
         thumb = client.get(video["thumbnail_url"])
         assert thumb.headers["content-type"] == "image/webp" and thumb.content[8:12] == b"WEBP"
     assert run["best"]["video"]["ok"] is True
+    files = {a["name"]: a for a in client.get(f"/api/candidates/{c['id']}").json()["artifacts"]}
+    assert files["rollout.mp4"]["kind"] == "video" and files["rollout.mp4"]["size_bytes"] == len(clip.content)
+    assert files["rollout.webp"]["kind"] == "thumbnail"
 
-    # A candidate whose trainer left no rollout: the video fails, the candidate does not.
-    trainer.rollouts = False
-    other = client.post("/api/runs", json=run_spec(rounds=1, designs=1, seed=1)).json()["id"]
+
+def test_a_candidate_without_a_rollout_gets_no_video_and_still_succeeds(make_service, client_for):
+    service, app = make_service(trainer=NoisyTrainer(rollouts=False))
+    client = client_for(app)
+    other = client.post("/api/runs", json=run_spec(rounds=1, designs=1)).json()["id"]
     assert wait_state(client, other)["state"] == "succeeded"
     c = client.get(f"/api/runs/{other}/archive").json()["candidates"][0]
     assert c["state"] == "succeeded"
