@@ -36,7 +36,7 @@ test-deps: system-deps
 # (HTML with the rendered designs, learning curves and the archive) at demo-out/report/report.html.
 demo: install
 	$(VENV)/bin/d2c run --task swimmer --method d2c --rounds 1 --designs 4 --rewards 2 --budget smoke --llm offline \
-	  --seed 0 --trainer batched --physics reference --out demo-out --report demo-out/report
+	  --seed 0 --trainer batched --physics reference --robustness off --out demo-out --report demo-out/report
 
 # The everyday loop: every test not marked slow (each within tests/tier_limits.py's time limit).
 test: install test-deps
