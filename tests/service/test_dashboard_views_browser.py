@@ -98,10 +98,11 @@ def test_a_d2c_run_folder_opens_in_the_dashboard_with_videos_history_and_exports
             page.goto(f"{server.url}/#/runs/{real_run.run_id}")
             expect(page.locator("#best-s")).to_have_text(f"{api['best']['s']:.1f}")
             expect(page.locator("#best-s-std")).to_have_text(f" ± {api['best']['s_std']:.1f}")
-            # Expressions, not functions: the page's CSP allows no eval of function bodies.
-            best_video = "document.querySelector('#best-design video.rollout')"
-            page.wait_for_function(f"{best_video} !== null && {best_video}.readyState >= 2 && "
-                                   f"{best_video}.videoWidth === 320 && {best_video}.videoHeight === 240")
+            # The browser decoded the video's header (its size): element properties, since the page's CSP
+            # forbids the eval that wait_for_function's predicates need.
+            best_video = page.locator("#best-design video.rollout")
+            expect(best_video).to_have_js_property("videoWidth", 320)
+            expect(best_video).to_have_js_property("videoHeight", 240)
             expect(page.locator("#history-chart circle.candidate-dot")).to_have_count(2)
             expect(page.locator("#history-chart circle.untrained-dot")).to_have_count(2)
             expect(page.locator("#parallel-chart polyline.pc-line")).to_have_count(2)
@@ -130,9 +131,7 @@ def test_a_d2c_run_folder_opens_in_the_dashboard_with_videos_history_and_exports
             best_id = api["best"]["candidate_id"]
             page.click(f"#candidates-table tr[data-candidate='{best_id}']")
             page.wait_for_url(f"**/#/candidates/{best_id}")
-            panel_video = "document.querySelector('#video-panel video')"
-            page.wait_for_function(f"{panel_video} !== null && {panel_video}.readyState >= 2 && "
-                                   f"{panel_video}.videoWidth === 320")
+            expect(page.locator("#video-panel video")).to_have_js_property("videoWidth", 320)
             detail = server.get(f"/api/candidates/{best_id}")
             assert detail["s_untrained"] == pytest.approx(detail["curve"][0]["s"])
             expect(page.locator("#candidate-s-untrained")).to_have_text(f"{detail['s_untrained']:.1f}")
