@@ -72,6 +72,9 @@ def test_dashboard_submits_a_run_watches_it_train_and_opens_the_candidate(tmp_pa
             page.click("#submit-run")
             page.wait_for_url("**/#/runs/run-*")
             run_id = page.url.rsplit("/", 1)[-1]
+            # Counted nouns in the header; an offline run's estimate says how many requests it makes.
+            expect(page.locator("h1 + .muted")).to_contain_text("1 round × 1 design × 1 reward")
+            expect(page.locator("#llm-estimate")).to_contain_text("requests")
 
             # The candidate appears (pending, then training) once the debate is done, then trains for real.
             row = page.locator(f"#candidates-table tr[data-candidate='{run_id}-r1-d0-w0']")

@@ -58,6 +58,26 @@ function svg(tag, attrs, ...children) {
 }
 const fmt = (x, digits = 1) => (x === null || x === undefined ? "–" : Number(x).toFixed(digits));
 const fmtInt = (x) => (x === null || x === undefined ? "–" : Number(x).toLocaleString("en-US"));
+// "1 round", "4 designs": a count with its noun (the CLI's shared/wording.py does the same).
+const counted = (n, noun) => `${n} ${noun}${n === 1 ? "" : "s"}`;
+const fmtSeconds = (x) => (x === null || x === undefined ? "–" : x < 90 ? `${Math.round(x)} s` : `${Math.round(x / 60)} min`);
+
+// The latest progress event of each candidate of the current round (RunDetail.training_progress): phase with
+// its elapsed time (compiling ticks too), steps, steps/s and ETA while training, "cache hit" when the
+// persistent compilation cache served the program.
+function trainingProgressPanel(items) {
+  if (!items || !items.length) return null;
+  const rows = items.map((p) => h("tr", { dataset: { candidate: p.candidate_id, phase: p.phase } },
+    h("td", { class: "mono" }, p.candidate_id),
+    h("td", {}, p.phase, p.cache_hit ? h("span", { class: "small muted" }, " (cache hit)") : null),
+    h("td", { class: "num" }, fmtSeconds(p.elapsed_s)),
+    h("td", { class: "num" }, `${fmtInt(p.steps)} / ${fmtInt(p.total_steps)}`),
+    h("td", { class: "num" }, p.steps_per_second ? fmtInt(Math.round(p.steps_per_second)) : "–"),
+    h("td", { class: "num" }, fmtSeconds(p.eta_s))));
+  return h("div", { class: "panel", id: "training-progress" }, h("h2", {}, "Training now"),
+    h("table", {}, h("thead", {}, h("tr", {}, ["candidate", "phase", "elapsed", "steps", "steps/s", "ETA"].map((c) => h("th", {}, c)))),
+      h("tbody", {}, rows)));
+}
 const shortId = (id, runId) => (runId && id.startsWith(runId + "-") ? id.slice(runId.length + 1) : id);
 const badge = (s) => h("span", { class: "badge " + s, "data-state": s }, s);
 // S with its spread over evaluation episodes, and the warning when it is within noise of the untrained policy.
@@ -670,7 +690,11 @@ async function runPage(runId, force) {
     } }, "Resume") : null);
   const header = h("div", { class: "panel" }, actions,
     h("h1", { class: "mono" }, r.id, " ", badge(r.state)),
-    h("div", { class: "muted" }, `${r.method} on ${r.task} · ${r.rounds} rounds × ${r.designs} designs × ${r.rewards} rewards · budget ${r.budget} · LLM ${r.llm} · seed ${r.seed}`),
+    h("div", { class: "muted" }, `${r.method} on ${r.task} · ${counted(r.rounds, "round")} × ${counted(r.designs, "design")} × ${counted(r.rewards, "reward")} · budget ${r.budget} · LLM ${r.llm} · seed ${r.seed}`),
+    r.llm_estimate && r.llm_estimate.requests ? h("div", { class: "small muted", id: "llm-estimate" },
+      `estimated LLM use: ${fmtInt(r.llm_estimate.requests)} requests, ≈ ${fmtInt(r.llm_estimate.tokens_in)} tokens in / ` +
+      `${fmtInt(r.llm_estimate.tokens_out)} out` + (r.llm_estimate.cost_usd !== null && r.llm_estimate.cost_usd !== undefined ?
+        `, ≈ $${r.llm_estimate.cost_usd.toFixed(2)}` : " (price unknown)")) : null,
     r.error ? h("div", { class: "error-box", id: "run-error" }, r.error) : null,
     h("div", { class: "stats" },
       h("div", { class: "stat" }, h("div", { class: "value", id: "run-progress" }, `${r.progress.candidates_done}/${r.progress.candidate_budget}`),
@@ -717,8 +741,11 @@ async function runPage(runId, force) {
     onclick: () => { state.round = k; state.roundPinned = k !== rounds[rounds.length - 1]; tick(true); },
   }, `Round ${k}`)));
   const transcript = h("div", { class: "panel" }, h("h2", {}, "Debate transcript"),
-    rounds.length ? [tabs, tr.data ? transcriptView(tr.data, r.id) : null] : h("p", { class: "muted" }, "The run has not started yet."));
-  show(h("p", {}, h("a", { href: "#/" }, "← all runs")), header, chartPanel, analysis, table, transcript);
+    rounds.length ? [tabs, tr.data ? transcriptView(tr.data, r.id) : null] : h("p", { class: "muted" },
+      r.state === "running" ? "Round 1 is starting: the agents' first answers appear here." : "The run has not started yet."));
+  const training = r.state === "running" ? trainingProgressPanel(r.training_progress) : null;
+  show(...[h("p", {}, h("a", { href: "#/" }, "← all runs")), header, training, chartPanel, analysis, table, transcript]
+    .filter(Boolean));
   return true;
 }
 
