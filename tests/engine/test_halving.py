@@ -103,7 +103,7 @@ def test_d2c_run_flags_and_bad_values_name_the_flag():
     from cli.run import UsageError, spec_from_args
 
     base = dict(task="ant", method="d2c", rounds=1, designs=4, rewards=4, budget="smoke", llm="offline", seed=0,
-                select="s", robustness="default")
+                select="s", robustness="default", physics="reference")
     spec_ = spec_from_args(argparse.Namespace(**base, schedule="halving", eta=3, rungs=1))
     assert (spec_.schedule, spec_.halving_eta, spec_.halving_rungs) == ("halving", 3, 1)
     with pytest.raises(UsageError, match="--schedule"):
