@@ -36,7 +36,10 @@ class RunCreate(RunSpec):
 
     model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra={
         "examples": [{"task": "swimmer", "method": "d2c", "rounds": 2, "designs": 2, "rewards": 1,
-                      "budget": "smoke", "llm": "offline", "seed": 0}]})
+                      "budget": "smoke", "llm": "offline", "seed": 0}],
+        # RunSpec's cross-field rule, stated in the schema: selecting by robustness needs its evaluation.
+        "if": {"properties": {"select": {"enum": ["robust", "pareto"]}}, "required": ["select"]},
+        "then": {"properties": {"robustness": {"not": {"const": "off"}}}}})
 
     task: TaskName = Field(description="the robot task")
     budget: Literal["smoke", "paper"] = Field(default="paper", description="training budget profile")

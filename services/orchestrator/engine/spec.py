@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from services.orchestrator.engine.selection import Selection
 from shared.physics import DEFAULT_PHYSICS, PHYSICS_HELP, check_physics
-from shared.robustness import ProfileError, profile_for
+from shared.robustness import ProfileError, profile_for, profile_names
 from shared.tasks import TASK_NAMES
 
 
@@ -52,7 +52,8 @@ class RunSpec(BaseModel):
     select: Selection = Field(Selection.S, description="the round's winner: s (argmax S, the paper's), robust "
                                                        "(argmax S_p10) or pareto (over S, robustness, efficiency)")
     robustness: str = Field("default", description="the perturbation profile of the robustness evaluation "
-                                                   "(shared/robustness.py): default, off or a profile name")
+                                                   "(shared/robustness.py): default, off or a profile name",
+                            json_schema_extra={"enum": profile_names()})  # the schema names every accepted value
     schedule: Literal["full", "halving"] = Field(
         "full", description="training schedule of a round's candidates: full (the paper: every candidate gets the "
                             "whole budget) or halving (successive halving: all to budget/eta^rungs, the top 1/eta "

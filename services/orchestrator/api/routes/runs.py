@@ -93,7 +93,10 @@ def get_importance(run_id: RunId, request: Request) -> Response:
 
 @router.get("/{run_id}/export.csv", response_class=PlainTextResponse,
             summary="Every candidate as CSV: S ± std, the untrained S, design parameters, metrics",
-            responses={200: {"content": {"text/csv": {}}}, **NOT_FOUND})
+            responses={200: {"content": {"text/csv": {}}},
+                       # errors stay JSON (the gate's and the route's), not the route's text/csv
+                       **{code: {**spec, "content": {"application/json": {}}}
+                          for code, spec in {**AUTH_ERRORS, **NOT_FOUND, **INVALID}.items()}})
 def export_csv(run_id: RunId, request: Request) -> Response:
     import csv
     import io
