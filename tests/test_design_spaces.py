@@ -37,9 +37,20 @@ def lowest_point(model: mujoco.MjModel) -> float:
 def test_default_design_reproduces_the_stock_model(task):
     stock = mujoco.MjModel.from_xml_path(str(resources.files("brax") / "envs/assets" / task.stock_xml))
     model = mujoco.MjModel.from_xml_string(task.design_space.to_xml(task.design_space.default))
-    assert model.nbody == stock.nbody and model.ngeom == stock.ngeom and model.nu == stock.nu
+    assert model.nbody == stock.nbody and model.nu == stock.nu
     np.testing.assert_allclose(model.body_mass, stock.body_mass, atol=1e-6)
-    np.testing.assert_allclose(model.geom_size, stock.geom_size, atol=1e-6)
+    if task.name != "ant":
+        assert model.ngeom == stock.ngeom
+        np.testing.assert_allclose(model.geom_size, stock.geom_size, atol=1e-6)
+        return
+    # The stock Brax ant's four massless foot spheres are not in the reference's model (docs/physics.md); every
+    # other stock geom is there, in order, with its size.
+    names = [model.geom(i).name for i in range(model.ngeom)]
+    stock_names = [stock.geom(i).name for i in range(stock.ngeom)]
+    assert [n for n in stock_names if n not in names] == ["left_foot_geom", "right_foot_geom", "third_foot_geom",
+                                                           "fourth_foot_geom"]
+    assert names == [n for n in stock_names if n in names]
+    np.testing.assert_allclose(model.geom_size, [stock.geom_size[stock.geom(n).id] for n in names], atol=1e-6)
 
 
 @pytest.mark.parametrize("task", TASKS, ids=ids)

@@ -54,7 +54,7 @@ def test_the_trainer_builds_the_design_under_the_jobs_profile():
 
 def _args(**kw) -> argparse.Namespace:
     base = dict(task="swimmer", method="d2c", rounds=1, designs=1, rewards=1, budget="smoke", llm="offline", seed=0,
-                physics="reference")
+                physics="reference", select="s", robustness="default", schedule="full", eta=2, rungs=2)
     return argparse.Namespace(**{**base, **kw})
 
 

@@ -54,13 +54,18 @@ def test_default_equals_stock(stock):
     np.testing.assert_allclose(model.geom_pos[1:], stock.geom_pos[1:], atol=1e-12)
     for field in ("body_ipos", "body_inertia", "jnt_type", "jnt_axis", "jnt_pos", "jnt_range", "jnt_limited",
                   "dof_armature", "dof_damping", "actuator_gear", "actuator_ctrlrange", "geom_type", "geom_contype",
-                  "geom_conaffinity", "geom_condim"):
+                  "geom_conaffinity"):
         np.testing.assert_allclose(getattr(model, field), getattr(stock, field), atol=1e-9, err_msg=field)
-    for option in ("timestep", "iterations", "ls_iterations", "solver", "density", "viscosity"):
+    for option in ("timestep", "solver", "density", "viscosity"):
         assert getattr(model.opt, option) == getattr(stock.opt, option), option
-    # The one physics deviation: RK4 where Brax's copy falls back to Euler.
+    # The reference keeps MuJoCo's default solver iterations (Brax's copy sets its own).
+    assert (model.opt.iterations, model.opt.ls_iterations) == (100, 50)
+    # The physics deviations, the reference's: RK4 where Brax's copy falls back to Euler, and condim 1 on the
+    # robot's geoms (3 in Brax's copy; nothing of the swimmer collides in either, docs/physics.md).
     assert stock.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert list(stock.geom_condim[1:]) == [3, 3, 3] and list(model.geom_condim[1:]) == [1, 1, 1]
+    assert model.geom_condim[0] == stock.geom_condim[0] == 3  # the floor
 
 
 def test_floor_rule_places_the_swimmer_just_above_the_floor():
