@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import ray.cloudpickle
+from waiting import wait_for
 
 from services.trainer_worker import artifacts
 from services.trainer_worker.pool import RayTrainerPool, TrainerActor, start_local_ray, stop_local_ray
@@ -37,14 +38,6 @@ SECRETS = {"D2C_DATABASE_URL": "postgresql://u:pw@h/db", "MYCOMPANY_CREDS": "myc
            "OPENAI_API_KEY": "sk-parent-secret-2"}
 
 
-def _wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +179,7 @@ def test_a_killed_actor_s_unfinished_candidates_are_dispatched_again(trainer, ro
 
             def kill_when_started():
                 folder = Path(jobs[0].artifact_dir)
-                _wait_for(lambda: (folder / "job.json").exists(), 300, "the victim's batch to start")
+                wait_for(lambda: (folder / "job.json").exists(), 300, "the victim's batch to start")
                 os.kill(pids[worker], signal.SIGKILL)
                 killed[0] = (worker, pids[worker], (folder / "result.json").exists(),
                              (Path(jobs[1].artifact_dir) / "result.json").exists())
@@ -260,7 +253,7 @@ def test_a_finished_candidate_of_a_lost_batch_is_not_trained_again(ray_runtime, 
         (described,) = pool.describe()
 
         def kill_after_the_first_result():
-            _wait_for(lambda: (tmp_path / "h0" / "result.json").exists() and not (tmp_path / "block").exists(), 120,
+            wait_for(lambda: (tmp_path / "h0" / "result.json").exists() and not (tmp_path / "block").exists(), 120,
                       "the first candidate's result.json")
             os.kill(described["pid"], signal.SIGKILL)
 

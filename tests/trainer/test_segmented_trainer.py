@@ -8,10 +8,10 @@ from __future__ import annotations
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from services.trainer_worker import artifacts
 from services.trainer_worker.batched import segments
@@ -21,14 +21,6 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(2400)]  # three compilations
 TASK = "swimmer"
 
 
-def _wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +54,7 @@ def test_a_killed_trainer_process_resumes_from_the_last_segment(trainer, smoke_j
     killed: list[int] = []
 
     def kill_after_the_first_segment():
-        _wait_for(lambda: all(segments.saved_segments(j.artifact_dir) for j in jobs) and trainer.pid, 900,
+        wait_for(lambda: all(segments.saved_segments(j.artifact_dir) for j in jobs) and trainer.pid, 900,
                   "the first segment's checkpoints")
         killed.append(trainer.pid)
         os.kill(killed[0], signal.SIGKILL)

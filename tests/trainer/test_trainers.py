@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from waiting import wait_for
 
 from services.trainer_worker import artifacts
 from services.trainer_worker.trainers import BatchedTrainer, LocalTrainer, TrainerSettings
@@ -22,14 +23,6 @@ from services.trainer_worker.trainers import BatchedTrainer, LocalTrainer, Train
 TASK = "swimmer"
 
 
-def _wait_for(predicate, timeout_s: float, what: str, interval_s: float = 0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
 def _gone(pid: int) -> bool:
@@ -137,7 +130,7 @@ def test_a_time_limit_ends_the_batch_and_the_next_call_works(trainer, first_roun
         assert "time limit: training exceeded 5 s" in r.error
         assert artifacts.read_result(r.artifact_dir) is None
     assert 5 <= waited < 60
-    _wait_for(lambda: _gone(old_pid), 30, f"the ended trainer process {old_pid} to be gone")
+    wait_for(lambda: _gone(old_pid), 30, f"the ended trainer process {old_pid} to be gone")
     assert trainer.status()[0].restarts == 1
 
     after = _submit(trainer, swimmer_jobs("n", [7, 8]))  # the first round's program, in a fresh process
@@ -154,7 +147,7 @@ def test_a_killed_trainer_process_costs_its_batch_one_attempt(trainer, first_rou
     killed: list[int] = []
 
     def kill_when_started():
-        _wait_for(lambda: (Path(jobs[0].artifact_dir) / "job.json").exists() and trainer.pid, 300,
+        wait_for(lambda: (Path(jobs[0].artifact_dir) / "job.json").exists() and trainer.pid, 300,
                   "the batch to start")
         killed.append(trainer.pid)
         os.kill(killed[0], signal.SIGKILL)
@@ -190,7 +183,7 @@ def test_the_trainer_process_sees_only_the_allowlist(monkeypatch, tmp_path):
     assert seen["compilation_cache_dir"] == str(cache) and f"D2C_JAX_CACHE_DIR={cache}".encode() in block
     assert b"XLA_FLAGS=--xla_force_host_platform_device_count=1" in block
     assert seen["cwd"] == os.getcwd()
-    _wait_for(lambda: _gone(pid), 30, "the closed trainer's process to end")
+    wait_for(lambda: _gone(pid), 30, "the closed trainer's process to end")
 
 
 @pytest.mark.slow
