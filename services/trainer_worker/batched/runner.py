@@ -228,12 +228,17 @@ def clear_program_cache() -> None:
     _PROGRAMS.clear()
 
 
+def program_key(task_name: str, hp: Hyperparams, table: RewardTable, inputs, eval_batch: int | None,
+                physics: str) -> ProgramKey:
+    """What identifies a compiled program: task, physics, hyperparameters, reward table, width, inputs' structure."""
+    return ProgramKey(task=task_name, physics=physics, hp=hp, reward_shas=table.shas, width=int(np.shape(inputs.seed)[0]),
+                      eval_batch=eval_batch, structure=jax.tree_util.tree_structure(inputs))
+
+
 def compiled_program(task_name: str, hp: Hyperparams, table: RewardTable, inputs: CandidateInputs,
                      eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS) -> tuple[CompiledProgram, float]:
     """The executable training `inputs`' width of candidates, and the seconds this call spent compiling it."""
-    width = int(np.shape(inputs.seed)[0])
-    key = ProgramKey(task=task_name, physics=physics, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
-                     structure=jax.tree_util.tree_structure(inputs))
+    key = program_key(task_name, hp, table, inputs, eval_batch, physics)
     if key in _PROGRAMS:
         return _PROGRAMS[key], 0.0
     start = time.perf_counter()

@@ -53,6 +53,7 @@ from services.trainer_worker.batched.runner import (
     divergence,
     fingerprint,
     make_program,
+    program_key,
 )
 from services.trainer_worker.hyperparams import Hyperparams
 from services.trainer_worker.pool_result import PartialTraining
@@ -91,9 +92,7 @@ def clear_segment_program_cache() -> None:
 def segment_programs(task_name: str, hp: Hyperparams, table: RewardTable, inputs,
                      eval_batch: int | None = None, physics: str = DEFAULT_PHYSICS) -> tuple[SegmentPrograms, float]:
     """The three executables for `inputs`' width, and the seconds this call spent compiling them."""
-    width = int(np.shape(inputs.seed)[0])
-    key = ProgramKey(task=task_name, physics=physics, hp=hp, reward_shas=table.shas, width=width, eval_batch=eval_batch,
-                     structure=jax.tree_util.tree_structure(inputs))
+    key = program_key(task_name, hp, table, inputs, eval_batch, physics)
     if key in _SEGMENT_PROGRAMS:
         return _SEGMENT_PROGRAMS[key], 0.0
     begun = time.perf_counter()
