@@ -20,6 +20,11 @@ TINY = {"episode_length": 32, "eval_episodes": 16}
 # Tiny SAC budget (the smoke profile's SAC sizes): 256 prefill steps, then 2 epochs of 24 actor steps of
 # 16 envs (1,024 env steps), 2 gradient steps each; a 512-transition replay buffer, so the ring wraps.
 SAC_TINY = {"episode_length": 32, "eval_episodes": 16, "max_replay_size": 512}
+# The batched program's properties (one compile, bit-equal candidates, checkpoints) do not depend on the
+# physics profile, and the fast profile's programs compile in about half the time of the reference's (RK4,
+# every geom colliding); the default profile trains end to end in the shared real run
+# (tests/conftest.py) and tests/tasks/test_reference_physics.py pins its settings.
+TEST_PHYSICS = "fast"
 
 
 @pytest.fixture(scope="session")
@@ -59,16 +64,18 @@ def ant_designs(ant) -> list[list[float]]:
 
 @pytest.fixture(scope="session")
 def job_factory(task_rewards):
-    """`job_factory(task, root, designs, seeds, rewards, prefix="c", overrides=TINY)` -> TrainingJobs, the
-    i-th with designs[i], the reward named rewards[i] ("stock"/"paper") and seeds[i], in root/<prefix><i>."""
+    """`job_factory(task, root, designs, seeds, rewards, prefix="c", overrides=TINY, physics="fast")` ->
+    TrainingJobs, the i-th with designs[i], the reward named rewards[i] ("stock"/"paper") and seeds[i], in
+    root/<prefix><i>."""
     from services.trainer_worker.hyperparams import Budget
     from services.trainer_worker.job import TrainingJob
 
-    def make(task: str, root: Path, designs, seeds, rewards, prefix: str = "c", overrides: dict | None = None):
+    def make(task: str, root: Path, designs, seeds, rewards, prefix: str = "c", overrides: dict | None = None,
+             physics: str = TEST_PHYSICS):
         sources = task_rewards(task)
         budget = Budget(profile="smoke", overrides=TINY if overrides is None else overrides)
         return [TrainingJob(candidate_id=f"{prefix}{i}", task=task, params=list(designs[i]),
-                            reward_source=sources[rewards[i]], seed=seeds[i], budget=budget,
+                            reward_source=sources[rewards[i]], seed=seeds[i], budget=budget, physics=physics,
                             artifact_dir=str(Path(root) / f"{prefix}{i}"))
                 for i in range(len(seeds))]
 

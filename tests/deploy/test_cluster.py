@@ -181,7 +181,7 @@ def test_a_run_submitted_over_rest_trains_on_the_cluster(cluster, tmp_path):
 
         # One round of 2 designs x 2 rewards: two actors, one same-task batch of 2 each.
         spec = {"task": "swimmer", "method": "d2c", "budget": "smoke", "llm": "offline", "seed": 0,
-                "rounds": 1, "designs": 2, "rewards": 2}
+                "rounds": 1, "designs": 2, "rewards": 2, "robustness": "off"}
         created = httpx.post(f"{url}/api/runs", json=spec, timeout=30)
         assert created.status_code == 201, created.text
         run_id = created.json()["id"]

@@ -23,6 +23,9 @@ budget = "smoke"
 repeats = 2
 crossover = true
 trainer = "batched"
+# The perturbed-physics evaluation has its own tests (tests/trainer/test_robustness_eval.py, the shared real
+# run); off here, each training is one compile less.
+robustness = "off"
 # One job per call: each retraining then runs a program the searches compiled (same width, same reward
 # table; designs and seeds are traced), so on the CPU the experiment compiles twice, not three times.
 max_batch = 1

@@ -42,6 +42,26 @@ def test_default_is_added_when_missing_and_the_user_is_told():
     assert [m.value for _, m, _ in spec.searches()[:3]] == ["default"] * 3
 
 
+def test_physics_and_robustness_reach_every_search_and_retraining(tmp_path):
+    from services.orchestrator.experiments.results import SearchResult
+    from services.orchestrator.experiments.runner import plan_retrainings
+    from shared.tasks import get_task
+
+    default = ExperimentSpec(name="x", tasks=["hopper"], methods=["d2c"])
+    run = default.run_spec("hopper", "d2c", 0)
+    assert (default.physics, default.robustness, run.physics, run.robustness) == ("reference", "default",
+                                                                                 "reference", "default")
+    spec = ExperimentSpec(name="x", tasks=["hopper"], methods=["d2c"], physics="fast", robustness="off", repeats=2)
+    run = spec.run_spec("hopper", "d2c", 0)
+    assert (run.physics, run.robustness) == ("fast", "off")
+    assert spec.identity()["physics"] == "fast"  # another profile is another experiment, not a resume
+    search = SearchResult(task="hopper", method="d2c", seed=0, run_id="r", state="succeeded", best_candidate_id="c",
+                          best_s=1.0, best_params=list(get_task("hopper").design_space.default))
+    planned = plan_retrainings(spec, "e", [search], tmp_path)
+    assert len(planned) == 2 * 5  # the final evaluation and the four cross-over conditions, 2 repeats each
+    assert {(p.job.physics, p.job.robustness) for p in planned} == {("fast", "off")}
+
+
 def test_crossover_needs_d2c():
     with pytest.raises(ValueError, match="crossover = true needs d2c among methods"):
         ExperimentSpec(name="x", tasks=["swimmer"], methods=["eureka"])
@@ -68,6 +88,10 @@ def test_toml_and_yaml_give_the_same_spec(tmp_path):
     ('tasks = ["ant"]\n', r"name: required field is missing"),
     ('name = "n"\ntasks = []\n', r"tasks: List should have at least 1 item"),
     ('name = "n"\ntasks = ["ant"\n', r"not valid TOML: "),
+    ('name = "n"\ntasks = ["ant"]\nphysics = "exact"\n', r"physics: .*unknown physics profile 'exact'; choose one "
+                                                          r"of: reference, fast"),
+    ('name = "n"\ntasks = ["ant"]\nrobustness = "dr-wild"\n', r"robustness: unknown perturbation profile 'dr-wild' "
+                                                               r"for task ant; choose one of: default, off, "),
 ])
 def test_bad_specs_name_the_file_the_field_and_the_rule(tmp_path, body, expected):
     path = tmp_path / "bad.toml"

@@ -47,6 +47,7 @@ def test_a_d2c_run_against_the_real_model_completes_and_reports_per_role(real_mo
     out = tmp_path / "run"
     command = [sys.executable, "-m", "cli.main", "run", "--task", "swimmer", "--rounds", "1", "--designs", "1",
                "--rewards", "1", "--budget", "smoke", "--seed", "0", "--llm", real_model_server.model,
+               "--robustness", "off",  # this test is about the model's answers; one compile less
                "--out", str(out)]
     env = run_environment(real_model_server, max_tokens=256, timeout_s=120.0)
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=1500)

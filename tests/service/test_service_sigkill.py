@@ -32,7 +32,7 @@ def test_sigkill_mid_round_then_restart_finishes_the_run_without_repeating_work(
     server = Server(tmp_path, env)
     server.start()
     try:
-        run_id = httpx.post(server.url + "/api/runs", json=run_spec(rounds=2, designs=2, rewards=1),
+        run_id = httpx.post(server.url + "/api/runs", json=run_spec(rounds=2, designs=2, rewards=1, robustness="off"),
                             timeout=10).json()["id"]
 
         # Kill 1: round 1, one candidate stored, the next one in the trainer.

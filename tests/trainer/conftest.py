@@ -24,6 +24,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 PPO_TASK = os.environ.get("D2C_TEST_PPO_TASK", "ant")
 SAC_TASK = os.environ.get("D2C_TEST_SAC_TASK", "hopper")
+# What these tests show (artifacts, scores, resume, actors, kills) does not depend on the physics profile,
+# and the ant's and hopper's fast programs compile in about half the reference's time (RK4, every geom
+# colliding); the default profile trains end to end in the shared real run (tests/conftest.py).
+TEST_PHYSICS = os.environ.get("D2C_TEST_PHYSICS", "fast")
 
 
 @pytest.fixture(scope="session")
@@ -47,7 +51,7 @@ def cli_ppo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli-ppo") / "candidate"
     started = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "cli.main", "train", "--task", PPO_TASK, "--budget", "smoke",
-                           "--seed", "0", "--out", str(out), "--json"],
+                           "--seed", "0", "--physics", TEST_PHYSICS, "--out", str(out), "--json"],
                           capture_output=True, text=True, timeout=900, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return {"proc": proc, "json": json.loads(proc.stdout), "dir": out, "seconds": time.perf_counter() - started}
@@ -64,7 +68,7 @@ def sac_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("sac") / "candidate"
     task = get_task(SAC_TASK)
     job = TrainingJob(candidate_id=f"{SAC_TASK}-smoke", task=SAC_TASK, params=list(task.design_space.default),
-                      budget=Budget(profile="smoke"), seed=0, artifact_dir=str(out))
+                      budget=Budget(profile="smoke"), seed=0, physics=TEST_PHYSICS, artifact_dir=str(out))
     events = []
     result = train_candidate(job, progress=events.append)
     return {"job": job, "result": result, "dir": out, "events": events}
@@ -79,7 +83,7 @@ def smoke_job():
 
     def make(task: str, seed: int, artifact_dir, **fields) -> TrainingJob:
         defaults = {"candidate_id": f"{task}-seed{seed}", "params": list(get_task(task).design_space.default),
-                    "budget": Budget(profile="smoke")}
+                    "budget": Budget(profile="smoke"), "physics": TEST_PHYSICS}
         return TrainingJob(task=task, seed=seed, artifact_dir=str(artifact_dir), **{**defaults, **fields})
 
     return make

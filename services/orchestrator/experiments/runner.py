@@ -69,7 +69,8 @@ def plan_retrainings(spec: ExperimentSpec, experiment_id: str, searches: Sequenc
         for r, seed in enumerate(repeat_seeds(search_seed, spec.repeats)):
             candidate_id = f"{experiment_id}.{task}.{name}.r{r}"
             job = TrainingJob(candidate_id=candidate_id, task=task, params=list(params), reward_source=reward_source,
-                              budget=budget, seed=seed, artifact_dir=str(root / experiment_id / candidate_id))
+                              budget=budget, seed=seed, physics=spec.physics, robustness=spec.robustness,
+                              artifact_dir=str(root / experiment_id / candidate_id))
             planned.append(PlannedTraining(slot=f"{task}/{name.replace('.', '/')}/r{r}", task=task, kind=kind,
                                            method=method, morphology=morphology, reward=reward,
                                            search_seed=search_seed, source_candidate_id=source, repeat=r, job=job))

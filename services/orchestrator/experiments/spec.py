@@ -21,6 +21,9 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from services.orchestrator.engine.spec import Method, RunSpec
+from shared.physics import DEFAULT_PHYSICS, PHYSICS_HELP, check_physics
+from shared.robustness import DEFAULT as DEFAULT_ROBUSTNESS
+from shared.robustness import ProfileError, profile_for
 from shared.tasks import TASK_NAMES
 
 MAX_SEED = 2**31 - 1
@@ -59,6 +62,9 @@ class ExperimentSpec(BaseModel):
     reward_repairs: Annotated[int, Field(ge=0, le=5)] = 2
     repeats: Annotated[int, Field(ge=1, le=100, description="R: final-evaluation retrainings per pair")] = 5
     crossover: bool = True
+    physics: str = Field(DEFAULT_PHYSICS, description=PHYSICS_HELP)
+    robustness: str = Field(DEFAULT_ROBUSTNESS, description="the perturbed-physics evaluation of every trained "
+                                                             "candidate (a shared.robustness profile, or off)")
     trainer: Literal["local", "batched"] = "batched"
     max_batch: Annotated[int, Field(ge=1, le=4096, description="jobs per trainer call (default: all of a "
                                                                "task's retrainings at once)")] | None = None
@@ -71,6 +77,11 @@ class ExperimentSpec(BaseModel):
                 raise ValueError(f"unknown task {name!r}; choose from: {', '.join(TASK_NAMES)}")
         _no_duplicates(value)
         return value
+
+    @field_validator("physics")
+    @classmethod
+    def _known_physics(cls, value: str) -> str:
+        return check_physics(value)
 
     @field_validator("methods")
     @classmethod
@@ -86,6 +97,15 @@ class ExperimentSpec(BaseModel):
         return value
 
     @model_validator(mode="after")
+    def _robustness_profile_for_every_task(self):
+        for task in self.tasks:
+            try:
+                profile_for(task, self.robustness)
+            except ProfileError as exc:
+                raise ValueError(f"robustness: {exc}") from None
+        return self
+
+    @model_validator(mode="after")
     def _crossover_needs_d2c(self):
         if self.crossover and Method.D2C not in self.methods:
             raise ValueError("crossover = true needs d2c among methods (its D2C morphology and reward come from "
@@ -96,7 +116,8 @@ class ExperimentSpec(BaseModel):
         """The search of (task, method, seed): an ordinary run of the engine."""
         return RunSpec(task=task, method=Method(method), seed=seed, rounds=self.rounds, designs=self.designs,
                        rewards=self.rewards, budget=self.budget, llm=self.llm, top_k=self.top_k,
-                       design_repairs=self.design_repairs, reward_repairs=self.reward_repairs)
+                       design_repairs=self.design_repairs, reward_repairs=self.reward_repairs,
+                       physics=self.physics, robustness=self.robustness)
 
     def identity(self) -> dict[str, Any]:
         """What must be equal for a rerun to continue a stored experiment (everything but how to compute)."""
