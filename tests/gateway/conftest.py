@@ -317,10 +317,11 @@ def make_gateway(fake_llm: FakeLLMServer, tmp_path: Path) -> Iterator[Callable[.
         gateway.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def real_model_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    """SmolLM2-135M-Instruct served by llama-cpp-python on a free loopback port, once per test run: waited
-    for until it answers GET /v1/models, stopped at teardown. Skipped, saying how to install it, where
+    """SmolLM2-135M-Instruct served by llama-cpp-python on a free loopback port, once per module: waited
+    for until it answers GET /v1/models, stopped after the module's tests (an idle llama.cpp server still
+    takes a tenth of a core, which the rest of the suite needs). Skipped, saying how to install it, where
     `make llm-local-install` has not run (requirements-llm-local.lock)."""
     import importlib.util
 
