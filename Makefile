@@ -39,12 +39,14 @@ demo: install
 	  --seed 0 --trainer batched --physics reference --robustness off --out demo-out --report demo-out/report
 
 # The everyday loop: every test not marked slow (each within tests/tier_limits.py's time limit).
+# Both test targets run the suite as two pytest processes, one per core (tests/run_shards.py says why);
+# PYTEST_ARGS reach both, e.g. PYTEST_ARGS="-k ppo" or PYTEST_ARGS=--serial for one process at a time.
 test: install test-deps
-	$(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)
+	$(PY) tests/run_shards.py -q -m "not slow" $(PYTEST_ARGS)
 
 # Everything, the slow tier included (real training, Ray clusters, the browser, SIGKILL): what CI runs.
 test-all: install test-deps llm-local-install
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) tests/run_shards.py -q $(PYTEST_ARGS)
 
 lint: install
 	$(VENV)/bin/ruff check .
