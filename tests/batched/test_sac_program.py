@@ -185,7 +185,7 @@ def test_sac_results_and_artifacts_have_the_reference_layout(hopper_batch, hoppe
 
         directory = artifacts.Path(job.artifact_dir)
         assert {p.name for p in directory.iterdir()} == set(result.artifacts.values())
-        assert (directory / artifacts.DESIGN).read_text() == hopper.design_space.to_xml(job.params)
+        assert (directory / artifacts.DESIGN).read_text() == hopper.design_space.to_xml(job.params, job.physics)
         curve = artifacts.read_curve(directory)
         assert [p.steps for p in curve] == [0, 640, 1024] and all(isinstance(p, CurvePoint) for p in curve)
         assert all(p.source == "d2c_evaluator" and np.isfinite(p.s) for p in curve)

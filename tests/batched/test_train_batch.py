@@ -68,7 +68,7 @@ def test_results_and_artifacts_have_the_reference_layout(first_batch, ant, rewar
 
         directory = artifacts.Path(job.artifact_dir)
         assert {p.name for p in directory.iterdir()} == set(result.artifacts.values())
-        assert (directory / artifacts.DESIGN).read_text() == ant.design_space.to_xml(job.params)
+        assert (directory / artifacts.DESIGN).read_text() == ant.design_space.to_xml(job.params, job.physics)
         assert (directory / artifacts.REWARD).read_text() == job.reward_source
         curve = artifacts.read_curve(directory)
         assert [p.steps for p in curve] == [0, 1024, 2048] and all(isinstance(p, CurvePoint) for p in curve)

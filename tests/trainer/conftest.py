@@ -46,6 +46,12 @@ def sac_task() -> str:
 
 
 @pytest.fixture(scope="session")
+def trainer_physics() -> str:
+    """The physics profile of the trainer tests' jobs (TEST_PHYSICS)."""
+    return TEST_PHYSICS
+
+
+@pytest.fixture(scope="session")
 def cli_ppo_run(tmp_path_factory):
     """`d2c train --task <ppo task> --budget smoke --seed 0 --json` in a subprocess: (process, stdout JSON, dir)."""
     out = tmp_path_factory.mktemp("cli-ppo") / "candidate"

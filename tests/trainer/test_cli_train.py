@@ -38,17 +38,17 @@ def test_train_writes_a_scored_candidate_and_reports_progress(cli_ppo_run, ppo_t
 
 
 @pytest.mark.slow
-def test_train_again_into_the_same_folder_returns_the_stored_result(cli_ppo_run, ppo_task, capsys):
+def test_train_again_into_the_same_folder_returns_the_stored_result(cli_ppo_run, ppo_task, trainer_physics, capsys):
     started = time.perf_counter()
     code, out, err = run_cli(capsys, "train", "--task", ppo_task, "--budget", "smoke", "--seed", "0",
-                             "--out", str(cli_ppo_run["dir"]))
+                             "--physics", trainer_physics, "--out", str(cli_ppo_run["dir"]))
     assert code == 0 and time.perf_counter() - started < 30
     result = artifacts.read_result(cli_ppo_run["dir"])
     assert f"S = {result.s:.1f}" in out and f"taken {result.steps.actual:,}" in out
     assert f"reused: {cli_ppo_run['dir']}/ already holds this job's result (trained {result.created_at}" in err
     # another seed into the same folder is refused, naming the folder and what differs; nothing is touched
     code, out, err = run_cli(capsys, "train", "--task", ppo_task, "--budget", "smoke", "--seed", "1",
-                             "--out", str(cli_ppo_run["dir"]))
+                             "--physics", trainer_physics, "--out", str(cli_ppo_run["dir"]))
     assert code == 1 and f"--out {cli_ppo_run['dir']}: the folder is not empty and holds the result of another " \
                          "job: seed 0 (asked: 1)" in err and "--force" in err
     assert artifacts.read_result(cli_ppo_run["dir"]) == result
