@@ -7,7 +7,8 @@ every session fixture is used by one half only (no program is compiled twice) an
 starts a Ray runtime is in the same half (two private runtimes never compete for the two cores):
 
 - `trainers`: tests/batched, tests/trainer, tests/deploy (the trainers, Ray, the cluster);
-- `rest`: everything else (the engine, the service, the gateway, rewards, tasks, reports, ...).
+- `rest`: everything else (the engine, the service, the gateway, rewards, tasks, reports, ...), and
+  the segment tests of tests/batched (MOVED_TO_REST), which even the halves out.
 
 Both share the suite's persistent JAX cache (tests/conftest.py). Each half's output is streamed with
 its name in front and kept in full in .cache/test-logs/<half>.log. The exit status is the first
@@ -28,14 +29,26 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TRAINER_FOLDERS = ("tests/batched", "tests/trainer", "tests/deploy")
+# Moved to the other half to even the two out (measured: the trainer folders are most of the slow tier);
+# each uses no Ray and no session fixture of the trainer folders beyond cheap factories.
+MOVED_TO_REST = ("tests/batched/test_segments.py",)
 NO_TESTS_COLLECTED = 5
 
 
+def _rest_paths() -> list[str]:
+    """The suite's top-level folders and test files, the trainer folders excepted, and the moved files."""
+    tests = REPO / "tests"
+    entries = [p for p in sorted(tests.iterdir())
+               if (p.is_dir() and any(p.glob("test_*.py"))) or (p.name.startswith("test_") and p.suffix == ".py")]
+    return [*[p.relative_to(REPO).as_posix() for p in entries if p.relative_to(REPO).as_posix() not in TRAINER_FOLDERS],
+            *MOVED_TO_REST]
+
+
 def shard_commands(pytest_args: list[str]) -> dict[str, list[str]]:
-    """The pytest command of each half: the trainer folders, and the suite without them."""
+    """The pytest command of each half: the trainer folders, and the rest of the suite."""
     base = [sys.executable, "-m", "pytest"]
-    rest = ["tests", *[f"--ignore={folder}" for folder in TRAINER_FOLDERS]]
-    return {"trainers": [*base, *TRAINER_FOLDERS, *pytest_args], "rest": [*base, *rest, *pytest_args]}
+    trainers = [*TRAINER_FOLDERS, *[f"--ignore={path}" for path in MOVED_TO_REST]]
+    return {"trainers": [*base, *trainers, *pytest_args], "rest": [*base, *_rest_paths(), *pytest_args]}
 
 
 def _stream(name: str, proc: subprocess.Popen, log: Path, lock: threading.Lock) -> None:

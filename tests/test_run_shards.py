@@ -12,16 +12,26 @@ REPO = Path(__file__).resolve().parents[1]
 RAY_USE = re.compile(r"^\s*(import ray|from ray\b|.*\bstart_local_ray\(|.*\bray\.init\()", re.M)
 
 
-def test_the_halves_split_the_suite_by_folder_and_pass_the_arguments_on():
+def _test_files(paths: list[str]) -> set[Path]:
+    files: set[Path] = set()
+    for path in (REPO / p for p in paths if not p.startswith("-")):
+        files |= set(path.rglob("test_*.py")) if path.is_dir() else {path}
+    return files
+
+
+def test_the_halves_split_the_suite_between_them_and_pass_the_arguments_on():
     commands = run_shards.shard_commands(["-q", "-m", "not slow"])
-    trainers, rest = commands["trainers"], commands["rest"]
-    assert trainers[-3:] == rest[-3:] == ["-q", "-m", "not slow"]
-    assert [a for a in trainers if a.startswith("tests/")] == list(run_shards.TRAINER_FOLDERS)
-    assert {a.removeprefix("--ignore=") for a in rest if a.startswith("--ignore=")} == set(run_shards.TRAINER_FOLDERS)
+    trainers, rest = (commands[name][3:-3] for name in ("trainers", "rest"))
+    assert commands["trainers"][-3:] == commands["rest"][-3:] == ["-q", "-m", "not slow"]
+    ignored = {REPO / a.removeprefix("--ignore=") for a in trainers if a.startswith("--ignore=")}
+    in_trainers, in_rest = _test_files(trainers) - ignored, _test_files(rest)
+    assert not in_trainers & in_rest  # no test runs twice ...
+    assert in_trainers | in_rest == set((REPO / "tests").rglob("test_*.py"))  # ... and none is left out
     # Every test that starts a Ray runtime is in the trainers half (two runtimes never run at once).
-    ray_users = {"/".join(p.relative_to(REPO).parts[:2]) for p in (REPO / "tests").rglob("*.py")
+    ray_users = {p for p in (REPO / "tests").rglob("*.py")
                  if p.name != Path(__file__).name and RAY_USE.search(p.read_text())}
-    assert ray_users and ray_users <= set(run_shards.TRAINER_FOLDERS), ray_users
+    ray_tests = {p for p in ray_users if p.name.startswith("test_")}
+    assert ray_tests and ray_tests <= in_trainers, ray_tests - in_trainers
 
 
 def test_the_status_is_the_failing_half_s_and_no_tests_counts_as_passed(monkeypatch, capsys, tmp_path):
