@@ -51,13 +51,15 @@ def shard_commands(pytest_args: list[str]) -> dict[str, list[str]]:
     return {"trainers": [*base, *trainers, *pytest_args], "rest": [*base, *_rest_paths(), *pytest_args]}
 
 
-def _stream(name: str, proc: subprocess.Popen, log: Path, lock: threading.Lock) -> None:
+def _stream(name: str, proc: subprocess.Popen, log: Path, lock: threading.Lock, ended: dict[str, float]) -> None:
     with log.open("w", encoding="utf-8") as out:
         for line in proc.stdout:  # type: ignore[union-attr]
             out.write(line)
             with lock:
                 sys.stdout.write(f"[{name}] {line}")
                 sys.stdout.flush()
+    proc.wait()
+    ended[name] = time.monotonic()  # each half's own time, whichever ends first
 
 
 def run(pytest_args: list[str], serial: bool = False, logs: Path = REPO / ".cache" / "test-logs") -> int:
@@ -82,16 +84,12 @@ def run(pytest_args: list[str], serial: bool = False, logs: Path = REPO / ".cach
         proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                 bufsize=1, start_new_session=True)
         procs[name] = proc
-        thread = threading.Thread(target=_stream, args=(name, proc, logs / f"{name}.log", lock), daemon=True)
+        thread = threading.Thread(target=_stream, args=(name, proc, logs / f"{name}.log", lock, ended),
+                                  daemon=True)
         thread.start()
         threads.append(thread)
         if serial:
-            proc.wait()
             thread.join()
-            ended[name] = time.monotonic()
-    for name, proc in procs.items():
-        proc.wait()
-        ended.setdefault(name, time.monotonic())
     for thread in threads:
         thread.join()
     status = 0
