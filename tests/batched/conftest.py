@@ -14,17 +14,13 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
+from suite_physics import TEST_PHYSICS
 
 # Tiny PPO budget: 2,048 env steps (2 epochs x 2 training steps), 16 envs, 32-step episodes.
 TINY = {"episode_length": 32, "eval_episodes": 16}
 # Tiny SAC budget (the smoke profile's SAC sizes): 256 prefill steps, then 2 epochs of 24 actor steps of
 # 16 envs (1,024 env steps), 2 gradient steps each; a 512-transition replay buffer, so the ring wraps.
 SAC_TINY = {"episode_length": 32, "eval_episodes": 16, "max_replay_size": 512}
-# The batched program's properties (one compile, bit-equal candidates, checkpoints) do not depend on the
-# physics profile, and the fast profile's programs compile in about half the time of the reference's (RK4,
-# every geom colliding); the default profile trains end to end in the shared real run
-# (tests/conftest.py) and tests/tasks/test_reference_physics.py pins its settings.
-TEST_PHYSICS = "fast"
 
 
 @pytest.fixture(scope="session")

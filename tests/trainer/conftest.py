@@ -20,14 +20,11 @@ import time
 from pathlib import Path
 
 import pytest
+from suite_physics import TEST_PHYSICS
 
 REPO = Path(__file__).resolve().parents[2]
 PPO_TASK = os.environ.get("D2C_TEST_PPO_TASK", "ant")
 SAC_TASK = os.environ.get("D2C_TEST_SAC_TASK", "hopper")
-# What these tests show (artifacts, scores, resume, actors, kills) does not depend on the physics profile,
-# and the ant's and hopper's fast programs compile in about half the reference's time (RK4, every geom
-# colliding); the default profile trains end to end in the shared real run (tests/conftest.py).
-TEST_PHYSICS = os.environ.get("D2C_TEST_PHYSICS", "fast")
 
 
 @pytest.fixture(scope="session")
